@@ -1,0 +1,44 @@
+"""The ``hybrid-torchrl`` command.
+
+Each sub-command lives next to the code it drives and exposes ``register(subparsers)``, which adds
+its parser and sets ``func``; this module only lists them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> module holding ``register(subparsers)``
+COMMANDS: dict[str, str] = {
+    "dataset": "hybrid_torchrl.data.cli",
+    "demo": "hybrid_torchrl.trainers.demo",
+    "play": "hybrid_torchrl.envs.play",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hybrid-torchrl",
+        description="Human-like agents from a hybrid of reinforcement and imitation learning.",
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module_name in COMMANDS.values():
+        importlib.import_module(module_name).register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as error:
+        # Bad input: a clear message, no traceback.
+        print(f"hybrid-torchrl {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Sets up the environment (idempotent) and runs lint plus the whole test suite.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bash scripts/setup.sh dev
+export PATH="$root/.venv/bin:$PATH"
+# TORCS tests need the simulator; its installer is a no-op once installed.
+if [ "${HYBRID_SKIP_TORCS_INSTALL:-0}" != 1 ] && [ -f hybrid_torchrl/envs/torcs/install.py ]; then
+  hybrid-torchrl torcs install
+fi
+ruff check .
+ruff format --check .
+python -m pytest "$@"

@@ -20,7 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("play", help="play an environment yourself and record it")
     parser.add_argument("env", choices=sorted(PLAYABLE), help="which game")
     parser.add_argument("--record", metavar="PATH", help="append each episode to this dataset")
-    parser.add_argument("--episodes", type=int, default=0, help="stop after N episodes (0: until closed)")
+    parser.add_argument(
+        "--episodes", type=int, default=0, help="stop after N episodes (0: until closed)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.set_defaults(func=_run)
 

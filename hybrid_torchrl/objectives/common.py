@@ -1,0 +1,72 @@
+"""Input checks and reductions shared by the hybrid losses."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def check_reduction(reduction: str | None) -> str:
+    reduction = "mean" if reduction is None else reduction
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+    return reduction
+
+
+def check_alpha(alpha: float) -> float:
+    if not 0.0 <= float(alpha) <= 1.0:
+        raise ValueError(f"alpha must lie in [0, 1], got {alpha}")
+    return float(alpha)
+
+
+def source_group(
+    tensordict: TensorDictBase, key: NestedKey, *, weight: float, loss_name: str
+) -> TensorDictBase | None:
+    """The per-source sub-TensorDict ``tensordict[key]``; ``None`` when absent and weighted 0."""
+    group = tensordict.get(key, None)
+    if group is None:
+        if weight == 0:
+            return None
+        raise ValueError(
+            f"{loss_name}: the input has no {key!r} group, which is needed while its weight is "
+            f"{weight}; got groups {list(tensordict.keys())}"
+        )
+    if not isinstance(group, TensorDictBase):
+        raise ValueError(
+            f"{loss_name}: {key!r} must be a sub-TensorDict, got {type(group).__name__}"
+        )
+    if group.batch_dims != 1 or group.batch_size[0] == 0:
+        raise ValueError(
+            f"{loss_name}: the {key!r} group must have one non-empty batch dimension [B], "
+            f"got batch size {tuple(group.batch_size)}"
+        )
+    return group
+
+
+def require(group: TensorDictBase, key: NestedKey, *, group_name: NestedKey, loss_name: str):
+    value = group.get(key, None)
+    if value is None:
+        raise ValueError(
+            f"{loss_name}: the {group_name!r} group has no {key!r} entry; "
+            f"it holds {sorted(map(str, group.keys(True, True)))}"
+        )
+    return value
+
+
+def reduce(per_sample: torch.Tensor, reduction: str) -> torch.Tensor:
+    """Mean or sum over one source's batch; ``"none"`` keeps the ``[B]`` terms."""
+    if reduction == "mean":
+        return per_sample.mean()
+    if reduction == "sum":
+        return per_sample.sum()
+    return per_sample
+
+
+def join_keys(group: NestedKey, key: NestedKey) -> tuple[str, ...]:
+    """``("group", "key")`` from a group key and an entry key, either possibly nested."""
+    group = (group,) if isinstance(group, str) else tuple(group)
+    key = (key,) if isinstance(key, str) else tuple(key)
+    return group + key

@@ -1,0 +1,254 @@
+"""The hybrid loss for discrete actions: policy distillation from an RL teacher mixed with
+behaviour cloning of a human (Dossa et al., section III)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from hybrid_torchrl.objectives import functional as fn
+from hybrid_torchrl.objectives.common import (
+    check_alpha,
+    check_reduction,
+    join_keys,
+    reduce,
+    require,
+    source_group,
+)
+
+_NAME = "DistillMixLoss"
+
+
+class DistillMixLoss(LossModule):
+    r"""The paper's :math:`\mathcal{L}_{mix}` for discrete actions.
+
+    .. math::
+        \mathcal{L}_{mix}(\pi) =
+            \alpha\, \mathbb{E}_{s \sim \pi_{RL}}
+                \Big[-\sum_a \pi^{(T)}_{RL}(a|s) \log \pi(a|s)\Big]
+            + (1 - \alpha)\, \mathbb{E}_{(s, a_h) \sim \pi_{HE}} \big[-\log \pi(a_h|s)\big],
+        \qquad \pi^{(T)}_{RL}(\cdot|s) = \mathrm{softmax}(Q(s, \cdot) / T)
+
+    Each expectation is the mean over its own source's batch. ``alpha = 0`` is plain behaviour
+    cloning and ``alpha = 1`` plain policy distillation; a source whose weight is 0 may be
+    absent from the input.
+
+    Args:
+        student_network: reads ``"observation"`` and writes action logits at ``"logits"``
+            (shape ``[B, n_actions]``).
+        teacher_network: optional; writes Q-values at ``"teacher_action_value"``
+            (``[B, n_actions]``). It runs without gradients and this loss never updates it: its
+            weights are held as buffers, not parameters. Without it, the ``"rl_expert"`` batch
+            must carry ``"teacher_action_value"`` itself (stored when the teacher's rollouts
+            were recorded).
+
+    Keyword Args:
+        alpha: trade-off between the RL teacher and the human, in ``[0, 1]``. Default 0.93, the
+            paper's Apple-game value.
+        temperature: ``T > 0`` softening the teacher's Q-values. Default 0.1.
+        reduction: ``"mean"`` (default), ``"sum"`` (per source, before weighting) or ``"none"``
+            (the weighted per-state terms, ``[B_rl]`` and ``[B_human]``).
+
+    Input: a TensorDict of batch size ``[]`` with sub-TensorDicts ``"rl_expert"``
+    (``"observation"``, optionally ``"teacher_action_value"``; batch ``[B_rl]``) and ``"human"``
+    (``"observation"``, ``"action"``; batch ``[B_human]``). The human action is an index
+    (``[B]`` or ``[B, 1]``) or one-hot (``[B, n_actions]``).
+
+    Output: ``"loss_distill"`` (the alpha term) and ``"loss_imitation"`` (the 1 - alpha term),
+    whose sum is :math:`\mathcal{L}_{mix}`, and detached diagnostics: ``"ce_distill"`` and
+    ``"ce_imitation"`` (unweighted cross-entropies), ``"human_accuracy"`` (the student's argmax
+    equals the human action), ``"teacher_agreement"`` (the student's argmax equals the teacher's)
+    and ``"entropy"`` (the student's mean policy entropy over all states in the input).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> student = TensorDictModule(torch.nn.Linear(4, 9), ["observation"], ["logits"])
+        >>> loss = DistillMixLoss(student, alpha=0.93, temperature=0.1)
+        >>> batch = TensorDict({
+        ...     "rl_expert": TensorDict({"observation": torch.randn(32, 4),
+        ...                              "teacher_action_value": torch.randn(32, 9)}, [32]),
+        ...     "human": TensorDict({"observation": torch.randn(16, 4),
+        ...                          "action": torch.randint(9, (16,))}, [16]),
+        ... }, [])
+        >>> out = loss(batch)
+        >>> total = out["loss_distill"] + out["loss_imitation"]
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable keys (see :meth:`set_keys`).
+
+        Attributes:
+            rl_expert: the group holding RL-expert states. Default ``"rl_expert"``.
+            human: the group holding human states and actions. Default ``"human"``.
+            action: the human action inside the human group. Default ``"action"``.
+            logits: where the student writes its action logits. Default ``"logits"``.
+            teacher_action_value: the teacher's Q-values. Default ``"teacher_action_value"``.
+        """
+
+        rl_expert: NestedKey = "rl_expert"
+        human: NestedKey = "human"
+        action: NestedKey = "action"
+        logits: NestedKey = "logits"
+        teacher_action_value: NestedKey = "teacher_action_value"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+
+    student_network: TensorDictModule
+    student_network_params: TensorDictParams
+    target_student_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        student_network: TensorDictModule,
+        teacher_network: TensorDictModule | None = None,
+        *,
+        alpha: float = 0.93,
+        temperature: float = 0.1,
+        reduction: str = "mean",
+    ) -> None:
+        super().__init__()
+        self.alpha = check_alpha(alpha)
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        self.temperature = float(temperature)
+        self.reduction = check_reduction(reduction)
+        self.convert_to_functional(student_network, "student_network")
+        if teacher_network is None:
+            self.teacher_network_params = None
+        else:
+            # Buffers, not parameters: an optimiser built on loss.parameters() never sees them.
+            params = TensorDict.from_module(teacher_network, as_module=True).data
+            self.teacher_network_params = TensorDictParams(params, no_convert=True)
+        self.__dict__["teacher_network"] = teacher_network
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        observation_keys = list(self.student_network.in_keys)
+        rl_keys = list(observation_keys)
+        if self.teacher_network is None:
+            rl_keys.append(keys.teacher_action_value)
+        return [
+            *((join_keys(keys.rl_expert, k) for k in rl_keys) if self.alpha > 0 else ()),
+            *(
+                (join_keys(keys.human, k) for k in [*observation_keys, keys.action])
+                if self.alpha < 1
+                else ()
+            ),
+        ]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return [
+            "loss_distill",
+            "loss_imitation",
+            "ce_distill",
+            "ce_imitation",
+            "human_accuracy",
+            "teacher_agreement",
+            "entropy",
+        ]
+
+    def _student_logits(self, group: TensorDictBase, group_name: NestedKey) -> torch.Tensor:
+        with self.student_network_params.to_module(self.student_network):
+            out = self.student_network(group.select(*self.student_network.in_keys, strict=False))
+        logits = require(out, self.tensor_keys.logits, group_name=group_name, loss_name=_NAME)
+        if logits.ndim != 2 or logits.shape[0] != group.batch_size[0]:
+            raise ValueError(
+                f"{_NAME}: the student's {self.tensor_keys.logits!r} must have shape "
+                f"[B, n_actions] with B={group.batch_size[0]}, got {tuple(logits.shape)}"
+            )
+        return logits
+
+    def _teacher_values(self, group: TensorDictBase, n_actions: int) -> torch.Tensor:
+        key = self.tensor_keys.teacher_action_value
+        if self.teacher_network is not None:
+            with torch.no_grad(), self.teacher_network_params.to_module(self.teacher_network):
+                out = self.teacher_network(
+                    group.select(*self.teacher_network.in_keys, strict=False)
+                )
+            values = require(out, key, group_name="teacher output", loss_name=_NAME)
+        else:
+            values = require(group, key, group_name=self.tensor_keys.rl_expert, loss_name=_NAME)
+        if values.shape != (group.batch_size[0], n_actions):
+            raise ValueError(
+                f"{_NAME}: {key!r} must have shape [B, n_actions] = "
+                f"[{group.batch_size[0]}, {n_actions}], got {tuple(values.shape)}"
+            )
+        return values.detach().to(torch.get_default_dtype())
+
+    def _human_actions(self, group: TensorDictBase, n_actions: int) -> torch.Tensor:
+        key = self.tensor_keys.action
+        action = require(group, key, group_name=self.tensor_keys.human, loss_name=_NAME)
+        batch = group.batch_size[0]
+        if action.shape == (batch, n_actions) and n_actions > 1:
+            return action.argmax(-1)  # one-hot
+        if action.shape in ((batch,), (batch, 1)) and not action.is_floating_point():
+            action = action.reshape(batch).long()
+            if action.min() < 0 or action.max() >= n_actions:
+                raise ValueError(
+                    f"{_NAME}: human {key!r} indices must lie in [0, {n_actions}), got values "
+                    f"in [{int(action.min())}, {int(action.max())}]"
+                )
+            return action
+        raise ValueError(
+            f"{_NAME}: human {key!r} must be integer indices of shape [B] or [B, 1] or one-hot "
+            f"[B, n_actions] with B={batch}, n_actions={n_actions}; got {tuple(action.shape)} "
+            f"of dtype {action.dtype}"
+        )
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        rl_group = source_group(tensordict, keys.rl_expert, weight=self.alpha, loss_name=_NAME)
+        human_group = source_group(tensordict, keys.human, weight=1 - self.alpha, loss_name=_NAME)
+        if rl_group is None and human_group is None:
+            raise ValueError(
+                f"{_NAME}: the input holds neither {keys.rl_expert!r} nor {keys.human!r}"
+            )
+        out: dict[str, torch.Tensor] = {}
+        entropies = []
+        zero = None
+
+        if rl_group is not None:
+            logits = self._student_logits(rl_group, keys.rl_expert)
+            teacher_probs = fn.temperature_softmax(
+                self._teacher_values(rl_group, logits.shape[-1]), self.temperature
+            )
+            ce = fn.soft_cross_entropy(logits, teacher_probs)
+            out["loss_distill"] = self.alpha * reduce(ce, self.reduction)
+            out["ce_distill"] = ce.detach().mean()
+            out["teacher_agreement"] = (
+                (logits.argmax(-1) == teacher_probs.argmax(-1)).float().mean().detach()
+            )
+            entropies.append(fn.categorical_entropy(logits.detach()))
+            zero = logits.new_zeros(())
+
+        if human_group is not None:
+            logits = self._student_logits(human_group, keys.human)
+            actions = self._human_actions(human_group, logits.shape[-1])
+            ce = fn.hard_cross_entropy(logits, actions)
+            out["loss_imitation"] = (1 - self.alpha) * reduce(ce, self.reduction)
+            out["ce_imitation"] = ce.detach().mean()
+            out["human_accuracy"] = (logits.argmax(-1) == actions).float().mean().detach()
+            entropies.append(fn.categorical_entropy(logits.detach()))
+            zero = logits.new_zeros(())
+
+        # A source with weight 0 that is absent contributes an exact zero, so that both loss
+        # keys always exist for loggers and for torchrl's sum over "loss*" entries.
+        out.setdefault("loss_distill", zero)
+        out.setdefault("loss_imitation", zero)
+        out["entropy"] = torch.cat(entropies).mean()
+        return TensorDict(out, batch_size=[])

@@ -21,8 +21,20 @@ from hybrid_torchrl.envs.apple.game import (
     reset_games,
     step_games,
 )
+from hybrid_torchrl.envs.apple.greedy import GreedyApplePolicy, greedy_actions
+from hybrid_torchrl.envs.apple.gym_env import ENV_ID, AppleGameGymEnv, register_apple_env
+from hybrid_torchrl.envs.apple.proxy import AppleHumanProxy, HumanProxyParams
+
+register_apple_env()
 
 __all__ = [
+    "ENV_ID",
+    "AppleGameGymEnv",
+    "AppleHumanProxy",
+    "GreedyApplePolicy",
+    "HumanProxyParams",
+    "greedy_actions",
+    "register_apple_env",
     "ACTIONS",
     "ACTION_NAMES",
     "NUM_ACTIONS",

@@ -1,0 +1,28 @@
+"""Expert datasets: recorded episodes as memory-mapped TensorDicts with a JSON ``meta.json``.
+
+``ExpertDataset.writer(path, source=..., env_id=...)`` appends finished episodes durably,
+``ExpertDataset.open(path)`` checks and maps them read-only, ``EpisodeRecorder`` cuts torchrl
+collector batches into episodes, and ``IndexSampler`` restricts a replay buffer to a split.
+"""
+
+from __future__ import annotations
+
+from hybrid_torchrl.data.dataset import DatasetView, ExpertDataset
+from hybrid_torchrl.data.meta import SCHEMA_VERSION, DatasetError, DatasetNotFoundError
+from hybrid_torchrl.data.recording import EpisodeRecorder, record_episodes, split_episodes
+from hybrid_torchrl.data.sampler import IndexSampler
+from hybrid_torchrl.data.writer import REQUIRED_KEYS, DatasetWriter
+
+__all__ = [
+    "REQUIRED_KEYS",
+    "SCHEMA_VERSION",
+    "DatasetError",
+    "DatasetNotFoundError",
+    "DatasetView",
+    "DatasetWriter",
+    "EpisodeRecorder",
+    "ExpertDataset",
+    "IndexSampler",
+    "record_episodes",
+    "split_episodes",
+]

@@ -138,30 +138,32 @@ def make_logger(
             logger.log_hparams(_flat_hparams(config))
         print(f"hybrid-torchrl: TensorBoard logs in {run_dir(logger)}", file=sys.stderr)
     else:
-        offline = _wandb_offline_by_default(kwargs)
-        if offline:
-            # Passed to wandb.init rather than WandbLogger(offline=True), which would set
-            # WANDB_MODE for the rest of the process.
-            kwargs["mode"] = "offline"
+        mode = _wandb_mode(kwargs)
+        if mode is not None:
+            # Given to wandb.init rather than as WandbLogger(offline=True), which would set
+            # WANDB_MODE for the rest of the process; and read from the environment here because
+            # wandb reads WANDB_MODE only once per process, at its first run.
+            kwargs["mode"] = mode
         if config is not None:
             kwargs["config"] = dict(config)
         logger = WandbLogger(exp_name=exp_name, save_dir=str(log_path), project=project, **kwargs)
         folder = run_dir(logger)
-        mode = getattr(logger.experiment.settings, "mode", "unknown")
-        message = f"hybrid-torchrl: W&B run ({mode}) in {folder}"
-        if mode in ("offline", "dryrun"):
+        run_mode = getattr(logger.experiment.settings, "mode", "unknown")
+        message = f"hybrid-torchrl: W&B run ({run_mode}) in {folder}"
+        if run_mode in ("offline", "dryrun"):
             message += f"; upload it later with: wandb sync {folder}"
         print(message, file=sys.stderr)
     return logger
 
 
-def _wandb_offline_by_default(kwargs: Mapping[str, Any]) -> bool:
-    """Whether make_logger must make the W&B run offline itself."""
+def _wandb_mode(kwargs: Mapping[str, Any]) -> str | None:
+    """The ``mode`` make_logger passes to ``wandb.init``; ``None`` leaves it to wandb."""
     if "mode" in kwargs or kwargs.get("offline"):
-        return False
-    if os.environ.get("WANDB_MODE"):
-        return False
-    return not wandb_credentials_configured()
+        return None
+    explicit = os.environ.get("WANDB_MODE")
+    if explicit:
+        return explicit
+    return None if wandb_credentials_configured() else "offline"
 
 
 def run_dir(logger: Logger) -> Path | None:

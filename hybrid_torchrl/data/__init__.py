@@ -10,7 +10,7 @@ from __future__ import annotations
 from hybrid_torchrl.data.dataset import DatasetView, ExpertDataset
 from hybrid_torchrl.data.meta import SCHEMA_VERSION, DatasetError, DatasetNotFoundError
 from hybrid_torchrl.data.recording import EpisodeRecorder, record_episodes, split_episodes
-from hybrid_torchrl.data.sampler import IndexSampler
+from hybrid_torchrl.data.sampler import IndexSampler, IndexSamplerWithoutReplacement
 from hybrid_torchrl.data.writer import REQUIRED_KEYS, DatasetWriter
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "EpisodeRecorder",
     "ExpertDataset",
     "IndexSampler",
+    "IndexSamplerWithoutReplacement",
     "record_episodes",
     "split_episodes",
 ]

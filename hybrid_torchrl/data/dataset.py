@@ -22,7 +22,7 @@ from hybrid_torchrl.data.meta import (
     read_meta,
     verify_checksums,
 )
-from hybrid_torchrl.data.sampler import IndexSampler
+from hybrid_torchrl.data.sampler import IndexSampler, IndexSamplerWithoutReplacement
 from hybrid_torchrl.data.writer import DatasetWriter
 
 
@@ -296,8 +296,8 @@ class ExpertDataset:
             sampler: any torchrl sampler over the whole dataset (e.g.
                 :class:`~torchrl.data.SliceSampler` with ``end_key=("next", "done")`` for
                 sub-trajectories); defaults to :class:`~torchrl.data.RandomSampler`.
-            indices: restrict sampling to these rows (an :class:`IndexSampler` is used; cannot be
-                combined with ``sampler``).
+            indices: restrict sampling to these rows with an :class:`IndexSampler` (or, without
+                replacement, :class:`IndexSamplerWithoutReplacement`); not with ``sampler``.
             replacement: with ``indices``, sample with replacement or by epochs.
             drop_last: with ``indices`` and no replacement, skip a final short batch.
             prefetch: batches to prefetch in background threads.
@@ -317,10 +317,14 @@ class ExpertDataset:
                 raise ValueError(
                     "pass either sampler or indices: indices already choose an IndexSampler"
                 )
-            sampler = IndexSampler(indices, replacement=replacement, drop_last=drop_last)
-            if sampler._top >= len(self):
+            if replacement:
+                sampler = IndexSampler(indices)
+            else:
+                sampler = IndexSamplerWithoutReplacement(indices, drop_last=drop_last)
+            if sampler.max_index >= len(self):
                 raise ValueError(
-                    f"index {sampler._top} is out of range for a dataset of {len(self)} transitions"
+                    f"index {sampler.max_index} is out of range for a dataset of {len(self)} "
+                    "transitions"
                 )
         elif sampler is None:
             sampler = RandomSampler()

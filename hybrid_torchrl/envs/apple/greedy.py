@@ -8,9 +8,6 @@ from tensordict.nn import TensorDictModuleBase
 
 from hybrid_torchrl.envs.apple.game import REST, STATE_DIM, AppleGameConfig
 
-SOURCE = "scripted_greedy"
-"""Label of data recorded with this policy: a scripted optimum, neither a person nor RL."""
-
 
 def cell_offsets(state: torch.Tensor, config: AppleGameConfig) -> tuple[torch.Tensor, ...]:
     """Apple minus player, in cells, from compact state vectors.

@@ -12,6 +12,7 @@ import sys
 
 # name -> module holding ``register(subparsers)``
 COMMANDS: dict[str, str] = {
+    "blindtest": "hybrid_torchrl.evaluation.blindtest.cli",
     "dataset": "hybrid_torchrl.data.cli",
     "demo": "hybrid_torchrl.trainers.demo",
     "play": "hybrid_torchrl.envs.play",

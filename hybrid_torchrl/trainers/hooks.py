@@ -48,7 +48,7 @@ _DISC_LOSS_KEYS = ("loss_discriminator", "loss_gp")
 _DISC_DIAGNOSTIC_PREFIX = "disc_"
 
 
-def _as_batch_mask(value: torch.Tensor, batch_shape: torch.Size, key: NestedKey) -> torch.Tensor:
+def _per_step(value: torch.Tensor, batch_shape: torch.Size, key: NestedKey) -> torch.Tensor:
     """Drops the trailing singleton dimensions torchrl keeps on per-step leaves (``[..., 1]``)."""
     ndim = len(batch_shape)
     if value.shape[:ndim] != batch_shape or value.numel() != batch_shape.numel():
@@ -110,8 +110,18 @@ class ScoreHook(TrainerHookBase):
             Trainer). With a Trainer leave it ``None``: the Trainer logs what the hook returns.
 
     Examples:
-        >>> hook = ScoreHook()
-        >>> hook.register(trainer)  # logs at the Trainer's "pre_steps_log" stage
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> batch = TensorDict(  # no RewardSum key: rewards are summed, step 0 starts an episode
+        ...     {"step_count": torch.tensor([[0], [1], [0]]),
+        ...      "next": {"reward": torch.tensor([[1.0], [2.0], [5.0]]),
+        ...               "done": torch.tensor([[False], [True], [False]])}},
+        ...     batch_size=[3],
+        ... )
+        >>> ScoreHook()(batch)["train/score/max"]
+        3.0
+
+        Inside a Trainer, ``ScoreHook().register(trainer)`` logs at its ``"pre_steps_log"`` stage.
     """
 
     def __init__(
@@ -156,16 +166,16 @@ class ScoreHook(TrainerHookBase):
                 f"{sorted(map(str, keys))}."
             )
         shape = batch.batch_size
-        done = _as_batch_mask(batch.get(self.done_key), shape, self.done_key).bool()
+        done = _per_step(batch.get(self.done_key), shape, self.done_key).bool()
         valid = (
-            _as_batch_mask(batch.get(_MASK_KEY), shape, _MASK_KEY).bool()
+            _per_step(batch.get(_MASK_KEY), shape, _MASK_KEY).bool()
             if _MASK_KEY in keys
             else torch.ones_like(done)
         )
         done = done & valid
 
         if self.episode_reward_key in keys:
-            episode_sum = _as_batch_mask(
+            episode_sum = _per_step(
                 batch.get(self.episode_reward_key), shape, self.episode_reward_key
             )
             return episode_sum[done].to(torch.float64).reshape(-1)
@@ -175,7 +185,7 @@ class ScoreHook(TrainerHookBase):
                 f"ScoreHook needs {self.episode_reward_key!r} (written by RewardSum) or "
                 f"{self.reward_key!r} in the batch; it has neither."
             )
-        reward = _as_batch_mask(batch.get(self.reward_key), shape, self.reward_key)
+        reward = _per_step(batch.get(self.reward_key), shape, self.reward_key)
         reward = torch.where(valid, reward.to(torch.float64), 0.0)
         first_is_start = self._first_step_is_episode_start(batch, keys)
         num_steps = shape[-1]
@@ -203,10 +213,10 @@ class ScoreHook(TrainerHookBase):
         shape = batch.batch_size
         start = torch.zeros(shape[:-1], dtype=torch.bool)
         if _IS_INIT_KEY in keys:
-            is_init = _as_batch_mask(batch.get(_IS_INIT_KEY), shape, _IS_INIT_KEY).bool()
+            is_init = _per_step(batch.get(_IS_INIT_KEY), shape, _IS_INIT_KEY).bool()
             start = start | is_init[..., 0]
         if _STEP_COUNT_KEY in keys:
-            step_count = _as_batch_mask(batch.get(_STEP_COUNT_KEY), shape, _STEP_COUNT_KEY)
+            step_count = _per_step(batch.get(_STEP_COUNT_KEY), shape, _STEP_COUNT_KEY)
             start = start | (step_count[..., 0] == 0)
         return start
 

@@ -2,11 +2,11 @@
 
 :func:`make_logger` builds a :mod:`torchrl.record.loggers` logger that can be handed to a
 :class:`~torchrl.trainers.Trainer` (``Trainer(logger=...)``) or to the project's hooks, and
-:func:`run_dir` tells where a logger keeps its files on disk.
+:func:`run_dir` tells where a logger keeps its files on disk::
 
-    >>> logger = make_logger("csv", exp_name="apple-distill", log_dir="runs")
-    >>> logger.log_scalar("train/score/mean", 12.0, step=1000)
-    >>> run_dir(logger)  # runs/apple-distill; the scalar is in scalars/train/score/mean.csv
+    logger = make_logger("csv", exp_name="apple-distill", log_dir="runs")
+    logger.log_scalar("train/score/mean", 12.0, step=1000)
+    run_dir(logger)  # runs/apple-distill; the value is in scalars/train/score/mean.csv
 """
 
 from __future__ import annotations

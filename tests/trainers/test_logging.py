@@ -148,6 +148,7 @@ def test_wandb_defaults_to_offline_without_a_key(
         log_dir=log_dir,
         config={"alpha": 0.5},
         log_env_packages=False,
+        settings={"init_timeout": 20},
     )
     try:
         assert isinstance(logger, WandbLogger)

@@ -14,7 +14,7 @@ import sys
 COMMANDS: dict[str, str] = {
     "blindtest": "hybrid_torchrl.evaluation.blindtest.cli",
     "dataset": "hybrid_torchrl.data.cli",
-    "demo": "hybrid_torchrl.trainers.demo",
+    "reproduce": "hybrid_torchrl.trainers.reproduce",
     "play": "hybrid_torchrl.envs.play",
 }
 

@@ -1,0 +1,31 @@
+# Trains here in minutes on 2 CPU cores. What differs from the paper, and why:
+# - the DQN teacher sees the compact state vector (an MLP), not frames, with a larger lr and
+#   batch and far fewer frames: an MLP on 7 numbers learns the chase in minutes;
+# - the students see 4 stacked frames, as in the paper, but drawn at 20x20 pixels (one pixel
+#   per arena cell plus the border) with a small CNN, so that an epoch takes seconds.
+defaults:
+  - base
+  - _self_
+threads: 1   # small networks: one thread is faster than two contending ones
+env:
+  frame_size: 20
+dqn:
+  total_frames: 300000
+  lr: 1.0e-3
+  batch_size: 128
+  update_every: 8
+  buffer_size: 100000
+  learning_starts: 10000
+  eps_frames: 150000
+  eps_end: 0.02
+  target_update_interval: 500
+  num_envs: 16
+  frames_per_batch: 512
+  hidden: [256, 256]
+  obs_key: state
+  checkpoint_every: 50000
+student:
+  batch_size: 64
+  epochs: 8
+  lr: 5.0e-4
+  hidden: [256]

@@ -1,0 +1,21 @@
+# The whole chain at toy size, about a minute: for tests, not for results.
+defaults:
+  - cpu
+  - _self_
+data:
+  human_frames: 1600
+  rl_expert_frames: 1600
+dqn:
+  total_frames: 6000
+  learning_starts: 1000
+  eps_frames: 4000
+  checkpoint_every: 2000
+  buffer_size: 10000
+student:
+  epochs: 2
+  train_size: 1400
+  test_size: 200
+evaluation:
+  episodes: 20
+  num_envs: 20
+  clip_episodes: 1

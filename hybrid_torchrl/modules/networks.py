@@ -1,0 +1,120 @@
+"""Networks of the paper's agents: the Nature-DQN CNN, MLPs, the dropout student and the
+discriminator."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class NatureCNN(nn.Module):
+    """The DQN torso of Mnih et al. (2015), sized for any square frame.
+
+    Input ``[*B, C, S, S]`` (uint8 frames are scaled to ``[0, 1]``), output ``[*B, out_features]``.
+    For ``S = 84`` it is exactly the Nature network: 32x8x8/4, 64x4x4/2, 64x3x3/1, then 512 units.
+    Smaller frames (the CPU profiles) keep the layer widths with kernels and strides scaled down
+    so that the feature map stays at least 1x1.
+
+    Args:
+        in_channels: stacked frames ``C``.
+        frame_size: the frame side ``S``.
+        out_features: width of the last hidden layer. Default 512.
+        dropout: dropout after the hidden layer (the paper's student uses 0.5). Default 0.
+    """
+
+    def __init__(
+        self, in_channels: int, frame_size: int, *, out_features: int = 512, dropout: float = 0.0
+    ) -> None:
+        super().__init__()
+        if frame_size >= 36:
+            convs = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
+        else:
+            convs = [(32, 3, 1), (64, 3, 2), (64, 3, 1)]
+        layers: list[nn.Module] = []
+        channels = in_channels
+        for width, kernel, stride in convs:
+            layers += [nn.Conv2d(channels, width, kernel, stride), nn.ReLU()]
+            channels = width
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, in_channels, frame_size, frame_size)).shape[-1]
+        self.head = nn.Sequential(nn.Linear(flat, out_features), nn.ReLU(), nn.Dropout(dropout))
+        self.out_features = out_features
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        x = frames.float() / 255.0 if not frames.is_floating_point() else frames
+        batch = x.shape[:-3]
+        x = self.convs(x.reshape(-1, *x.shape[-3:]))
+        return self.head(x).reshape(*batch, self.out_features)
+
+
+class MLP(nn.Module):
+    """``Linear -> ReLU (-> Dropout)`` blocks then a linear output; any leading batch dims."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        hidden: Sequence[int] = (256, 256),
+        *,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = in_features
+        for size in hidden:
+            layers += [nn.Linear(width, size), nn.ReLU()]
+            if dropout:
+                layers.append(nn.Dropout(dropout))
+            width = size
+        layers.append(nn.Linear(width, out_features))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.float())
+
+
+class DiscretePolicyNet(nn.Module):
+    """Action logits (or Q-values) from frames or a vector state.
+
+    ``obs_shape`` of length 3 ``(C, S, S)`` builds a :class:`NatureCNN` torso, length 1 an MLP.
+    The student of the paper is this network with ``dropout=0.5``; the DQN teacher uses it with
+    no dropout, its outputs read as Q-values.
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        n_actions: int,
+        *,
+        hidden: Sequence[int] = (256, 256),
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        obs_shape = tuple(int(s) for s in obs_shape)
+        if len(obs_shape) == 3:
+            if obs_shape[1] != obs_shape[2]:
+                raise ValueError(f"frames must be square [C, S, S], got {obs_shape}")
+            torso = NatureCNN(obs_shape[0], obs_shape[1], out_features=hidden[-1], dropout=dropout)
+            self.net = nn.Sequential(torso, nn.Linear(torso.out_features, n_actions))
+        elif len(obs_shape) == 1:
+            self.net = MLP(obs_shape[0], n_actions, hidden, dropout=dropout)
+        else:
+            raise ValueError(f"obs_shape must be (C, S, S) frames or (D,) vectors, got {obs_shape}")
+        self.obs_shape = obs_shape
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.net(observation)
+
+
+class Discriminator(nn.Module):
+    """GAIL discriminator ``f_w(s, a)``: raw logit ``[*B, 1]``, positive = expert-like."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (100, 100)) -> None:
+        super().__init__()
+        self.net = MLP(obs_dim + action_dim, 1, hidden)
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([observation.float(), action.float()], -1))

@@ -1,0 +1,261 @@
+"""DQN teacher trainer (Table I), built from torchrl parts, resumable from its checkpoint.
+
+Reads top to bottom like CleanRL's ``dqn_atari.py``: config, env, network, loss, collector,
+replay buffer, loop.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.record.loggers import Logger
+from tqdm.auto import tqdm
+
+from hybrid_torchrl.modules import DiscretePolicyNet
+from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
+from hybrid_torchrl.trainers.hooks import ScoreHook
+
+
+@dataclass
+class DQNConfig:
+    """DQN hyperparameters; the field names follow Table I of the paper."""
+
+    total_frames: int = 8_000_000
+    lr: float = 1e-6
+    batch_size: int = 32
+    update_every: int = 4
+    """Agent steps (summed over envs) per gradient update: Table I's update frequency."""
+    buffer_size: int = 200_000
+    learning_starts: int = 400_000
+    """Table I's "observed frames": random-policy steps before learning starts."""
+    gamma: float = 0.9
+    eps_start: float = 1.0
+    eps_end: float = 0.1
+    eps_frames: int = 4_000_000
+    target_update_interval: int = 10_000
+    """Gradient updates between hard target-network copies."""
+    num_envs: int = 8
+    frames_per_batch: int = 256
+    hidden: list[int] = field(default_factory=lambda: [512])
+    obs_key: str = "observation"
+    """Which observation the teacher sees: the frames or a compact ``"state"``."""
+    loss_function: str = "l2"
+    checkpoint_every: int = 50_000
+    """Frames between checkpoints."""
+
+    def __post_init__(self) -> None:
+        positive = (
+            "total_frames",
+            "batch_size",
+            "update_every",
+            "buffer_size",
+            "num_envs",
+            "frames_per_batch",
+            "eps_frames",
+            "target_update_interval",
+            "checkpoint_every",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"dqn.{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"dqn.gamma must lie in (0, 1], got {self.gamma}")
+        if not 0 <= self.eps_end <= self.eps_start <= 1:
+            raise ValueError(
+                f"dqn needs 0 <= eps_end <= eps_start <= 1, got {self.eps_start}, {self.eps_end}"
+            )
+        if self.lr <= 0:
+            raise ValueError(f"dqn.lr must be > 0, got {self.lr}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(
+                f"dqn.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                f"dqn.num_envs ({self.num_envs})"
+            )
+
+
+def make_q_network(env: EnvBase, obs_key: str, hidden: list[int]) -> QValueActor:
+    """A :class:`QValueActor` over the env's ``obs_key``, writing ``"action_value"``."""
+    obs_shape = env.observation_spec[obs_key].shape[env.batch_dims :]
+    n_actions = env.action_spec.space.n
+    net = DiscretePolicyNet(obs_shape, n_actions, hidden=hidden)
+    return QValueActor(net, in_keys=[obs_key], spec=env.action_spec_unbatched)
+
+
+def train_dqn(
+    make_env: Callable[[int, int], EnvBase],
+    config: DQNConfig,
+    out_dir: str | Path,
+    *,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    logger: Logger | None = None,
+    progress: bool = True,
+) -> QValueActor:
+    """Trains a DQN teacher and returns its greedy Q-value actor.
+
+    Resumes from ``out_dir/checkpoint.pt`` when present (network, target, optimiser, exploration
+    and frame count; the replay buffer refills from the resumed policy).
+
+    Args:
+        make_env: ``make_env(num_envs, seed) -> EnvBase``, a batched env with a categorical action.
+        config: the hyperparameters.
+        out_dir: where the checkpoint and the final weights go.
+        seed: seed of the env and of torch.
+        device: device of the networks and of the env's tensors.
+        logger: a torchrl logger for ``train/score/*`` and ``train/loss``.
+        progress: show a progress bar.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+
+    # env and network
+    env = make_env(config.num_envs, seed)
+    actor = make_q_network(env, config.obs_key, config.hidden).to(device)
+    exploration = EGreedyModule(
+        env.action_spec,
+        eps_init=config.eps_start,
+        eps_end=config.eps_end,
+        annealing_num_steps=config.eps_frames,
+    ).to(device)
+    policy = TensorDictSequential(actor, exploration)
+
+    # loss, target network, optimiser
+    loss = DQNLoss(actor, loss_function=config.loss_function, delay_value=True)
+    loss.make_value_estimator(gamma=config.gamma)
+    target_updater = HardUpdate(loss, value_network_update_interval=config.target_update_interval)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=config.lr)
+
+    frames_done, updates = 0, 0
+    checkpoint_file = out_dir / "checkpoint.pt"
+    state = load_checkpoint(checkpoint_file)
+    if state is not None:
+        loss.load_state_dict(state["loss"])
+        optimizer.load_state_dict(state["optimizer"])
+        exploration.load_state_dict(state["exploration"])
+        frames_done, updates = int(state["frames"]), int(state["updates"])
+
+    remaining = config.total_frames - frames_done
+    if remaining > 0:
+        # collector and replay buffer
+        collector = Collector(
+            env,
+            policy,
+            frames_per_batch=config.frames_per_batch,
+            total_frames=remaining,
+            device=device,
+            # Until learning starts, the collector acts at random (Table I's observed frames).
+            init_random_frames=max(0, config.learning_starts - frames_done),
+        )
+        buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(config.buffer_size, device=device),
+            batch_size=config.batch_size,
+        )
+        score_hook = ScoreHook(logger=logger)
+        bar = tqdm(
+            total=config.total_frames,
+            initial=frames_done,
+            desc="dqn teacher",
+            unit="frame",
+            disable=not progress,
+        )
+        last_checkpoint = frames_done
+        started = time.monotonic()
+        for batch in collector:
+            frames = batch.numel()
+            frames_done += frames
+            buffer.extend(batch.reshape(-1))
+            exploration.step(frames)
+            scores = score_hook(batch)
+
+            if frames_done >= config.learning_starts:
+                for _ in range(max(1, frames // config.update_every)):
+                    sample = buffer.sample().to(device)
+                    loss_value = loss(sample)["loss"]
+                    optimizer.zero_grad()
+                    loss_value.backward()
+                    torch.nn.utils.clip_grad_norm_(loss.parameters(), 10.0)
+                    optimizer.step()
+                    target_updater.step()
+                    updates += 1
+                if logger is not None:
+                    logger.log_scalar("train/loss", loss_value.item(), step=frames_done)
+                    logger.log_scalar("train/epsilon", exploration.eps.item(), step=frames_done)
+            collector.update_policy_weights_()
+            bar.update(frames)
+            if scores:
+                bar.set_postfix(
+                    score=f"{scores['train/score/mean']:.1f}", eps=f"{exploration.eps.item():.2f}"
+                )
+            if frames_done - last_checkpoint >= config.checkpoint_every:
+                _save(checkpoint_file, loss, optimizer, exploration, frames_done, updates)
+                last_checkpoint = frames_done
+        collector.shutdown()
+        bar.close()
+        _save(checkpoint_file, loss, optimizer, exploration, frames_done, updates)
+        if logger is not None:
+            logger.log_scalar(
+                "train/fps",
+                (frames_done - last_checkpoint) / max(time.monotonic() - started, 1e-9),
+                step=frames_done,
+            )
+
+    torch.save(actor.state_dict(), out_dir / "teacher.pt")
+    (out_dir / "config.json").write_text(_json(asdict(config)))
+    env.close()
+    return actor
+
+
+def load_teacher(env: EnvBase, config: DQNConfig, out_dir: str | Path, device="cpu") -> QValueActor:
+    """The trained teacher's greedy Q-value actor from ``out_dir/teacher.pt``."""
+    actor = make_q_network(env, config.obs_key, config.hidden).to(device)
+    actor.load_state_dict(
+        torch.load(Path(out_dir) / "teacher.pt", map_location=device, weights_only=True)
+    )
+    return actor.eval()
+
+
+def teacher_values(actor: QValueActor) -> TensorDictModule:
+    """The teacher as DistillMixLoss expects it: Q-values at ``"teacher_action_value"``."""
+    return TensorDictModule(
+        actor.module[0].module, in_keys=actor.in_keys, out_keys=["teacher_action_value"]
+    )
+
+
+def greedy(actor: QValueActor) -> Callable:
+    """Runs ``actor`` with exploration off, for evaluation and recording."""
+
+    def policy(tensordict):
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            return actor(tensordict)
+
+    return policy
+
+
+def _save(file, loss, optimizer, exploration, frames, updates) -> None:
+    save_checkpoint(
+        file,
+        {
+            "loss": loss.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "exploration": exploration.state_dict(),
+            "frames": frames,
+            "updates": updates,
+        },
+    )
+
+
+def _json(value) -> str:
+    import json
+
+    return json.dumps(value, indent=2)

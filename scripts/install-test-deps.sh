@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Installs the system packages that the tests need beyond Python: Debian's Chromium and its
+# WebDriver, for the blind-test page's end-to-end test (tests/evaluation/blindtest/test_browser.py).
+# Idempotent: packages already installed are skipped; nothing is downloaded outside apt.
+set -euo pipefail
+
+packages=(chromium chromium-driver)
+missing=()
+for package in "${packages[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$package" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$package")
+  fi
+done
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "[install-test-deps] present: ${packages[*]}"
+  exit 0
+fi
+if ! command -v apt-get >/dev/null 2>&1; then
+  echo "[install-test-deps] apt-get not found: install ${missing[*]} (Chromium and chromedriver) by hand" >&2
+  exit 1
+fi
+sudo=()
+if [ "$(id -u)" != 0 ]; then
+  sudo=(sudo)
+fi
+start=$(date +%s)
+"${sudo[@]}" apt-get update -qq
+DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -q "${missing[@]}" >/dev/null
+echo "[install-test-deps] installed ${missing[*]} in $(($(date +%s) - start)) s"

@@ -205,7 +205,8 @@ def _cells_from_noise(
     # One uniform number picks a cell exactly uniformly; skipping the excluded cell by shifting
     # the indices at and above it keeps the choice uniform over the remaining cells.
     count = config.num_cells - (0 if exclude is None else 1)
-    index = (noise * count).floor().to(torch.int64).clamp_(0, count - 1)
+    # Truncation is floor here: the noise is non-negative.
+    index = (noise * count).to(torch.int64).clamp_(0, count - 1)
     if exclude is not None:
         excluded = exclude[:, 1] * config.width + exclude[:, 0]
         index = index + (index >= excluded).to(torch.int64)
@@ -391,7 +392,7 @@ class _FrameGeometry(NamedTuple):
     cell: int
     x0: int
     y0: int
-    bar_rows: torch.Tensor  # int64 [R] rows of the bottom wall that hold the time bar
+    bar_top: int  # first row of the bottom wall, where the time bar starts
 
 
 @functools.lru_cache(maxsize=16)
@@ -410,7 +411,6 @@ def _frame_geometry(
     centre = (cell - 1) / 2
     disc = (ys - centre) ** 2 + (xs - centre) ** 2 <= (cell / 2) ** 2 * 0.8 + 1e-6
     apple_offsets = (ys * size + xs)[disc]
-    bar_rows = torch.arange(y0 + config.height * cell, size)
     return _FrameGeometry(
         background=background.flatten().to(device),
         player_offsets=player_offsets.to(device),
@@ -418,7 +418,7 @@ def _frame_geometry(
         cell=cell,
         x0=x0,
         y0=y0,
-        bar_rows=bar_rows.to(device),
+        bar_top=y0 + config.height * cell,
     )
 
 
@@ -453,12 +453,13 @@ def render_gray(state: GameState, config: AppleGameConfig, frame_size: int = 84)
     n, size = state.batch, frame_size
     frames = geometry.background.expand(n, size * size).clone()
 
-    if geometry.bar_rows.numel() > 0:
+    if geometry.bar_top < size:
         time_left = (config.episode_steps - state.t).clamp(min=0)
         lit = (time_left * size + config.episode_steps - 1) // config.episode_steps
         columns = torch.arange(size, device=device)
         bar = torch.where(columns[None, :] < lit[:, None], TIME_BAR_VALUE, WALL_VALUE)
-        frames.view(n, size, size)[:, geometry.bar_rows, :] = bar.to(torch.uint8)[:, None, :]
+        # The bar rows are the bottom rows: a slice assignment, not an index_put.
+        frames.view(n, size, size)[:, geometry.bar_top :, :] = bar.to(torch.uint8)[:, None, :]
 
     def origin(cells: torch.Tensor) -> torch.Tensor:
         rows = geometry.y0 + cells[:, 1] * geometry.cell

@@ -99,18 +99,14 @@ class AppleGameGymEnv(gym.Env):
         """The current game (a batch of one), None before the first reset."""
         return self._game
 
-    def _observation(self) -> np.ndarray:
+    def _observe(self) -> tuple[np.ndarray, dict[str, Any]]:
         assert self._game is not None
+        state = encode_state(self._game, self.config)[0].numpy()
         if self.obs_type == "pixels":
-            return render_gray(self._game, self.config, self.frame_size)[0].numpy()
-        return encode_state(self._game, self.config)[0].numpy()
-
-    def _info(self) -> dict[str, Any]:
-        assert self._game is not None
-        return {
-            "score": int(self._game.score[0]),
-            "state": encode_state(self._game, self.config)[0].numpy(),
-        }
+            observation = render_gray(self._game, self.config, self.frame_size)[0].numpy()
+        else:
+            observation = state.copy()
+        return observation, {"score": int(self._game.score[0]), "state": state}
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -127,7 +123,7 @@ class AppleGameGymEnv(gym.Env):
         self._game = reset_games(None, self.config, noise)
         if self.render_mode == "human":
             self.render()
-        return self._observation(), self._info()
+        return self._observe()
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._game is None:
@@ -139,7 +135,8 @@ class AppleGameGymEnv(gym.Env):
         self._game, reward, terminated = step_games(self._game, action_tensor, self.config, noise)
         if self.render_mode == "human":
             self.render()
-        return self._observation(), float(reward[0]), bool(terminated[0]), False, self._info()
+        observation, info = self._observe()
+        return observation, float(reward[0]), bool(terminated[0]), False, info
 
     def render(self) -> np.ndarray | None:
         """The colour picture (``rgb_array``) or a frame drawn in the pygame window (``human``)."""

@@ -1,0 +1,238 @@
+"""One batched torchrl env around ale-py's C++ ``AtariVectorEnv``.
+
+ale-py's vector interface steps every game in C++ threads and does the DQN preprocessing there
+(frame skip, max-pool over the last two frames, grayscale, 84x84 area resize, frame stack,
+no-op starts). Wrapping it as a single :class:`~torchrl.envs.EnvBase` with ``batch_size=[N]``
+keeps Python out of the per-game work: one ``send``/``recv`` pair per batched step.
+
+Reset semantics follow torchrl, not gymnasium's autoreset: the C++ side runs in ``NextStep``
+mode, but torchrl's collectors reset every finished game through ``"_reset"`` before stepping
+it again, and :meth:`AtariVectorEnvWrapper._reset` does that reset explicitly in C++. So
+``("next", "observation")`` of a final step is the real last frame of the episode and the root
+``"observation"`` after the reset is the first frame of the new one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from hybrid_torchrl.envs.atari.constants import (
+    DEFAULT_MAX_EPISODE_STEPS,
+    FRAME_SIZE,
+    check_preprocessing_arguments,
+)
+
+
+class AtariVectorEnvWrapper(EnvBase):
+    """A batch of Atari games stepped by ale-py's C++ vector interface.
+
+    Observations are ``uint8`` stacks ``[N, frame_stack, 84, 84]`` (oldest frame first; right
+    after a reset the older slots are zeros), rewards are real, unclipped game scores as
+    ``float32`` ``[N, 1]``, and ``done = terminated | truncated``.
+
+    Args:
+        game: ale-py ROM name in snake case, e.g. ``"gopher"``.
+        num_envs: number of games in the batch (the env's ``batch_size`` is ``[num_envs]``).
+
+    Keyword Args:
+        device: where the output tensors live. The emulators always run on the CPU.
+        noop_max: an episode starts after a uniform number of no-op frames in
+            ``[0, noop_max - 1]`` (ale-py's convention).
+        frame_skip: emulator frames per agent step; the action is repeated and the rewards summed.
+        frame_stack: number of stacked 84x84 frames in an observation.
+        terminal_on_life_loss: if ``True``, losing a life (a carrot in Gopher) sets ``terminated``;
+            the game then goes on from where it was when torchrl resets that env, as in
+            DeepMind's ``EpisodicLifeEnv``. A real reset happens only on game over.
+        sticky_actions: probability that the emulator repeats the previous action in a frame.
+        full_action_space: use all 18 Atari actions instead of the game's minimal set.
+        max_episode_steps: an episode is truncated after this many agent steps.
+        num_threads: C++ worker threads; ``0`` lets ale-py use one per core.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> env = AtariVectorEnvWrapper("gopher", 2)
+        >>> env.set_seed(0)
+        >>> check_env_specs(env)
+        >>> env.rollout(3)["next", "observation"].shape
+        torch.Size([2, 3, 4, 84, 84])
+    """
+
+    # The C++ side already repeats each action ``frame_skip`` times. Without this flag torchrl
+    # 0.15 sees the ``frame_skip`` attribute and wraps the env in a second FrameSkipTransform.
+    _has_frame_skip = True
+
+    def __init__(
+        self,
+        game: str,
+        num_envs: int,
+        *,
+        device: torch.device | str = "cpu",
+        noop_max: int = 30,
+        frame_skip: int = 4,
+        frame_stack: int = 4,
+        terminal_on_life_loss: bool = False,
+        sticky_actions: float = 0.0,
+        full_action_space: bool = False,
+        max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
+        num_threads: int = 0,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if not isinstance(num_threads, int) or num_threads < 0:
+            raise ValueError(f"num_threads must be an int >= 0, got {num_threads!r}")
+        check_preprocessing_arguments(
+            noop_max=noop_max,
+            frame_skip=frame_skip,
+            frame_stack=frame_stack,
+            sticky_actions=sticky_actions,
+            max_episode_steps=max_episode_steps,
+        )
+        # Imported here so that the rest of the package imports without the ``atari`` extra.
+        from ale_py.vector_env import AtariVectorEnv
+
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.game = game
+        self.num_envs = num_envs
+        self.frame_stack = frame_stack
+        self.frame_skip = frame_skip
+        self.terminal_on_life_loss = terminal_on_life_loss
+        self._vector = AtariVectorEnv(
+            game,
+            num_envs,
+            num_threads=num_threads,
+            max_num_frames_per_episode=max_episode_steps * frame_skip,
+            repeat_action_probability=sticky_actions,
+            full_action_space=full_action_space,
+            autoreset_mode="NextStep",
+            img_height=FRAME_SIZE,
+            img_width=FRAME_SIZE,
+            grayscale=True,
+            stack_num=frame_stack,
+            frameskip=frame_skip,
+            maxpool=True,
+            noop_max=noop_max,
+            episodic_life=False,
+            life_loss_info=terminal_on_life_loss,
+            # Scores stay real game scores; any clipping belongs to the loss.
+            reward_clipping=False,
+            # Gopher starts without FIRE; pressing it would change the first frames.
+            use_fire_reset=False,
+        )
+        # The raw interface skips the Python-side assertions of ``AtariVectorEnv.step``.
+        self._ale = self._vector.ale
+        self.num_actions = int(self._vector.single_action_space.n)
+        self._paddle_strength = np.ones(num_envs, dtype=np.float32)
+        self._cpu = self.device is None or torch.device(self.device).type == "cpu"
+        self._started = False
+        # Set by seeding, which already restarted every game: the next reset only reads them.
+        self._fresh = False
+        # Games whose last step lost a life but not the game: a torchrl reset continues them.
+        self._life_lost_only = np.zeros(num_envs, dtype=bool)
+        self._last_obs: torch.Tensor | None = None
+        self._make_specs()
+
+    def _make_specs(self) -> None:
+        batch = self.batch_size
+        obs_shape = (*batch, self.frame_stack, FRAME_SIZE, FRAME_SIZE)
+        self.observation_spec = Composite(
+            observation=Bounded(0, 255, shape=obs_shape, dtype=torch.uint8, device=self.device),
+            shape=batch,
+        )
+        self.action_spec = Categorical(
+            self.num_actions, shape=batch, dtype=torch.int64, device=self.device
+        )
+        self.reward_spec = Unbounded(shape=(*batch, 1), dtype=torch.float32, device=self.device)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=self.device),
+            terminated=Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=self.device),
+            truncated=Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=self.device),
+            shape=batch,
+        )
+
+    def _to_device(self, tensor: torch.Tensor) -> torch.Tensor:
+        if self._cpu:
+            return tensor
+        return tensor.to(self.device, non_blocking=True)
+
+    def _set_seed(self, seed: int | None) -> None:
+        # Seeding reloads every ROM with seeds seed, seed + 1, ...; the games are then fresh,
+        # and the next full reset only reads their first observations.
+        seeds = None if seed is None else np.arange(seed, seed + self.num_envs, dtype=np.int64)
+        self._full_reset(seeds)
+        self._fresh = True
+
+    def _full_reset(self, seeds: np.ndarray | None) -> None:
+        if seeds is None:
+            seeds = np.full(self.num_envs, -1, dtype=np.int64)
+        obs, _ = self._ale.reset(np.arange(self.num_envs, dtype=np.int64), seeds)
+        self._last_obs = torch.from_numpy(obs)
+        self._life_lost_only[:] = False
+        self._started = True
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if reset is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+            # A reset without a mask starts every game afresh, lives lost or not.
+            self._life_lost_only[:] = False
+        else:
+            mask = reset.reshape(self.num_envs).cpu().numpy()
+        if not self._started:
+            self._full_reset(None)
+        elif not self._fresh:
+            # Games that only lost a life go on: DeepMind's EpisodicLifeEnv convention.
+            restart = mask & ~self._life_lost_only
+            if restart.all():
+                self._full_reset(None)
+            elif restart.any():
+                indices = np.flatnonzero(restart).astype(np.int64)
+                obs, _ = self._ale.reset(indices, np.full(len(indices), -1, dtype=np.int64))
+                self._last_obs = torch.from_numpy(obs)
+        self._life_lost_only[mask] = False
+        self._fresh = False
+        zeros = torch.zeros((self.num_envs, 1), dtype=torch.bool)
+        return TensorDict(
+            {
+                "observation": self._to_device(self._last_obs),
+                "done": self._to_device(zeros),
+                "terminated": self._to_device(zeros.clone()),
+                "truncated": self._to_device(zeros.clone()),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if not self._cpu:
+            action = action.cpu()
+        self._ale.send(action.numpy(), self._paddle_strength)
+        obs, reward, terminated, truncated, info = self._ale.recv()
+        if self.terminal_on_life_loss:
+            # With life_loss_info the C++ side reports a lost life as terminated; only a
+            # game with lives left continues after torchrl's reset.
+            self._life_lost_only = terminated & (info["lives"] > 0)
+        obs_t = torch.from_numpy(obs)
+        self._last_obs = obs_t
+        terminated_t = torch.from_numpy(terminated).unsqueeze(-1)
+        truncated_t = torch.from_numpy(truncated).unsqueeze(-1)
+        return TensorDict(
+            {
+                "observation": self._to_device(obs_t),
+                "reward": self._to_device(torch.from_numpy(reward).to(torch.float32).unsqueeze(-1)),
+                "done": self._to_device(terminated_t | truncated_t),
+                "terminated": self._to_device(terminated_t),
+                "truncated": self._to_device(truncated_t),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        self._vector = None
+        self._ale = None
+        super().close(raise_if_closed=raise_if_closed)

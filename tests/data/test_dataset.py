@@ -248,6 +248,10 @@ def test_replay_buffer_samples_the_stored_rows(paper_sized: ExpertDataset) -> No
         assert torch.equal(batch[key], rows[key]), key
     with pytest.raises(RuntimeError):
         buffer.extend(batch)
+    prefetching = paper_sized.replay_buffer(16, prefetch=2)
+    for _ in range(3):
+        batch = prefetching.sample()
+        assert torch.equal(batch["action"], paper_sized.td["action"][batch["index"]])
 
 
 def test_train_buffer_samples_only_training_rows(paper_sized: ExpertDataset) -> None:

@@ -156,3 +156,27 @@ def test_recorder_with_a_batched_env_and_collector(tmp_path: Path) -> None:
     assert dataset.num_episodes == recorder.episodes_written >= 4
     assert len(dataset) + recorder.pending_transitions + recorder.dropped_transitions == 400
     _check_rollout_episodes(dataset)
+
+
+def test_record_episodes_warns_when_max_frames_runs_out(tmp_path: Path) -> None:
+    with pytest.warns(UserWarning, match="of 1000 episodes within max_frames=32"):
+        dataset = record_episodes(
+            GymEnv("CartPole-v1"),
+            None,
+            tmp_path / "short",
+            episodes=1000,
+            source="rl_expert",
+            env_id="CartPole-v1",
+            frames_per_batch=16,
+            max_frames=32,
+        )
+    assert len(dataset) <= 32 and dataset.num_episodes < 1000
+    with pytest.raises(ValueError, match="episodes must be a positive int"):
+        record_episodes(
+            GymEnv("CartPole-v1"),
+            None,
+            tmp_path / "x",
+            episodes=0,
+            source="rl_expert",
+            env_id="CartPole-v1",
+        )

@@ -16,6 +16,7 @@ COMMANDS: dict[str, str] = {
     "dataset": "hybrid_torchrl.data.cli",
     "reproduce": "hybrid_torchrl.trainers.reproduce",
     "play": "hybrid_torchrl.envs.play",
+    "evaluate": "hybrid_torchrl.evaluation.cli",
 }
 
 
@@ -32,7 +33,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    # `reproduce apple --profile cpu dqn.lr=1e-4`: KEY=VALUE overrides may follow the options,
+    # where argparse no longer assigns them to the positional.
+    overrides = [a for a in extra if "=" in a and not a.startswith("-")]
+    if hasattr(args, "overrides") and len(overrides) == len(extra):
+        args.overrides = [*args.overrides, *overrides]
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as error:

@@ -486,6 +486,56 @@ _RGB_PLAYER_EDGE = (18, 40, 110)
 _RGB_APPLE = (214, 36, 36)
 _RGB_LEAF = (52, 150, 52)
 _RGB_TIME = (240, 190, 60)
+# How far an apple at the end of its lifetime has faded toward the floor colour.
+_APPLE_FADE = 0.6
+
+
+class _PictureGeometry(NamedTuple):
+    background: torch.Tensor  # uint8 [H, W, 3]: walls, floor and grid
+    player_mask: torch.Tensor  # bool [c, c]
+    player_rgb: torch.Tensor  # float32 [c, c, 3]
+    apple_mask: torch.Tensor  # bool [c, c]
+    apple_rgb: torch.Tensor  # float32 [c, c, 3]
+    bar_rows: tuple[int, int]  # rows of the time bar in the bottom wall
+
+
+@functools.lru_cache(maxsize=8)
+def _picture_geometry(config: AppleGameConfig, c: int, device: torch.device) -> _PictureGeometry:
+    # Everything static is drawn once here; per frame only two sprites and the bar are placed.
+    height, width = (config.height + 2) * c, (config.width + 2) * c
+
+    def colour(rgb: tuple[int, int, int]) -> torch.Tensor:
+        return torch.tensor(rgb, dtype=torch.float32)
+
+    ys = torch.arange(height, dtype=torch.float32)[:, None]
+    xs = torch.arange(width, dtype=torch.float32)[None, :]
+    inside = (ys >= c) & (ys < height - c) & (xs >= c) & (xs < width - c)
+    grid = inside & ((((ys - c) % c) == 0) | (((xs - c) % c) == 0))
+    background = torch.where(inside[..., None], colour(_RGB_FLOOR), colour(_RGB_WALL))
+    background = torch.where(grid[..., None], colour(_RGB_GRID), background)
+
+    sy = torch.arange(c, dtype=torch.float32)[:, None]
+    sx = torch.arange(c, dtype=torch.float32)[None, :]
+    mid = (c - 1) / 2
+    disc = (sx - mid) ** 2 + (sy - mid - c * 0.05) ** 2 <= (c * 0.36) ** 2
+    leaf = ((sx - mid - c * 0.12) ** 2) / 2.0 + (sy - mid + c * 0.33) ** 2 <= (c * 0.11) ** 2
+    apple_rgb = torch.where(leaf[..., None], colour(_RGB_LEAF), colour(_RGB_APPLE))
+    half = c * 0.40
+    corner = half * 0.5
+    rounded = ((sx - mid).abs().clamp(min=corner) - corner) ** 2 + (
+        (sy - mid).abs().clamp(min=corner) - corner
+    ) ** 2
+    body = rounded <= corner**2
+    edge = body & (rounded >= (corner - max(1.0, c * 0.06)) ** 2)
+    player_rgb = torch.where(edge[..., None], colour(_RGB_PLAYER_EDGE), colour(_RGB_PLAYER))
+    return _PictureGeometry(
+        background=background.round().to(torch.uint8).to(device),
+        player_mask=body.to(device),
+        player_rgb=player_rgb.to(device),
+        apple_mask=(disc | leaf).to(device),
+        apple_rgb=apple_rgb.to(device),
+        bar_rows=(height - c + c // 3, height - c // 3),
+    )
 
 
 def render_rgb(state: GameState, config: AppleGameConfig, cell_pixels: int = 40) -> torch.Tensor:
@@ -493,7 +543,7 @@ def render_rgb(state: GameState, config: AppleGameConfig, cell_pixels: int = 40)
 
     A framed arena with a grid, a blue rounded player, a red apple with a leaf that fades as it
     ages, and a yellow time bar in the bottom wall. ``H = (height + 2) * cell_pixels`` and
-    ``W = (width + 2) * cell_pixels``.
+    ``W = (width + 2) * cell_pixels``. Vectorised over the batch.
 
     Args:
         state: the games to draw.
@@ -507,62 +557,40 @@ def render_rgb(state: GameState, config: AppleGameConfig, cell_pixels: int = 40)
         raise ValueError(f"cell_pixels must be an int >= 4, got {cell_pixels!r}")
     device = state.player.device
     c = cell_pixels
-    height, width = (config.height + 2) * c, (config.width + 2) * c
+    geometry = _picture_geometry(config, c, device)
     n = state.batch
+    pictures = geometry.background.expand(n, *geometry.background.shape).clone()
+    width = pictures.shape[2]
 
-    def colour(rgb: tuple[int, int, int]) -> torch.Tensor:
-        return torch.tensor(rgb, dtype=torch.float32, device=device)
-
-    ys = torch.arange(height, device=device, dtype=torch.float32)[:, None]
-    xs = torch.arange(width, device=device, dtype=torch.float32)[None, :]
-    inside = (ys >= c) & (ys < height - c) & (xs >= c) & (xs < width - c)
-    grid = inside & ((((ys - c) % c) == 0) | (((xs - c) % c) == 0))
-    picture = torch.where(inside[..., None], colour(_RGB_FLOOR), colour(_RGB_WALL))
-    picture = torch.where(grid[..., None], colour(_RGB_GRID), picture)
-    picture = picture.expand(n, height, width, 3).clone()
-
-    ys, xs = ys[None], xs[None]  # [1, H, 1], [1, 1, W]
-
-    # Time bar in the bottom wall.
+    # Time bar in the bottom wall, as long as the fraction of time left.
+    top, bottom = geometry.bar_rows
     time_left = (config.episode_steps - state.t).clamp(min=0).to(torch.float32)
     bar_end = c + time_left / config.episode_steps * (width - 2 * c)
-    bar = (
-        (ys >= height - c + c // 3)
-        & (ys < height - c // 3)
-        & (xs >= c)
-        & (xs < bar_end[:, None, None])
-    )
-    picture = torch.where(bar[..., None], colour(_RGB_TIME), picture)
+    columns = torch.arange(width, device=device, dtype=torch.float32)
+    lit = (columns[None, :] >= c) & (columns[None, :] < bar_end[:, None])
+    bar = pictures[:, top:bottom]
+    time_rgb = torch.tensor(_RGB_TIME, dtype=torch.uint8, device=device)
+    pictures[:, top:bottom] = torch.where(lit[:, None, :, None], time_rgb, bar)
 
-    def centre(cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        cx = (cells[:, 0].to(torch.float32) + 1.5) * c - 0.5
-        cy = (cells[:, 1].to(torch.float32) + 1.5) * c - 0.5
-        return cx[:, None, None], cy[:, None, None]
+    frame_index = torch.arange(n, device=device)[:, None, None]
+    span = torch.arange(c, device=device)
 
-    # Apple: a disc and a leaf, blended towards the floor colour as its lifetime runs out.
-    ax, ay = centre(state.apple)
-    apple_disc = (xs - ax) ** 2 + (ys - ay - c * 0.05) ** 2 <= (c * 0.36) ** 2
-    leaf = ((xs - ax - c * 0.12) ** 2) / 2.0 + (ys - ay + c * 0.33) ** 2 <= (c * 0.11) ** 2
-    fade = (state.apple_age.to(torch.float32) / config.apple_lifetime).clamp(0, 1) * 0.6
+    def place(cells: torch.Tensor, mask: torch.Tensor, rgb: torch.Tensor, show: torch.Tensor):
+        rows = ((cells[:, 1] + 1) * c)[:, None] + span  # [N, c]
+        cols = ((cells[:, 0] + 1) * c)[:, None] + span
+        index = (frame_index, rows[:, :, None], cols[:, None, :])
+        box = pictures[index]  # [N, c, c, 3]
+        draw = (mask[None] & show[:, None, None])[..., None]
+        pictures[index] = torch.where(draw, rgb.round().clamp(0, 255).to(torch.uint8), box)
+
+    fade = (state.apple_age.to(torch.float32) / config.apple_lifetime).clamp(0, 1) * _APPLE_FADE
     fade = fade[:, None, None, None]
-    present = state.apple_present[:, None, None]
-    floor = colour(_RGB_FLOOR)
-    apple_rgb = colour(_RGB_APPLE) * (1 - fade) + floor * fade
-    leaf_rgb = colour(_RGB_LEAF) * (1 - fade) + floor * fade
-    picture = torch.where((apple_disc & present)[..., None], apple_rgb, picture)
-    picture = torch.where((leaf & present)[..., None], leaf_rgb, picture)
-
-    # Player: a rounded square with a darker edge.
-    px, py = centre(state.player)
-    half = c * 0.40
-    rounded = ((xs - px).abs().clamp(min=half * 0.5) - half * 0.5) ** 2 + (
-        (ys - py).abs().clamp(min=half * 0.5) - half * 0.5
-    ) ** 2
-    body = rounded <= (half * 0.5) ** 2
-    edge = body & (rounded >= (half * 0.5 - max(1.0, c * 0.06)) ** 2)
-    picture = torch.where(body[..., None], colour(_RGB_PLAYER), picture)
-    picture = torch.where(edge[..., None], colour(_RGB_PLAYER_EDGE), picture)
-    return picture.round().clamp_(0, 255).to(torch.uint8)
+    floor = torch.tensor(_RGB_FLOOR, dtype=torch.float32, device=device)
+    apple_rgb = geometry.apple_rgb[None] * (1 - fade) + floor * fade
+    place(state.apple, geometry.apple_mask, apple_rgb, state.apple_present)
+    always = torch.ones(n, dtype=torch.bool, device=device)
+    place(state.player, geometry.player_mask, geometry.player_rgb[None], always)
+    return pictures
 
 
 def render_frames(

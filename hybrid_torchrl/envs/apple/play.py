@@ -205,13 +205,18 @@ def play_session(
     import pygame
 
     fps = config.ticks_per_second if fps is None else fps
-    observation, info = env.reset(seed=seed)
-    picture = env.render()
-    window = _Window(picture.shape[0], picture.shape[1], cell_pixels)
-    key_source = pygame_key_source() if key_source is None else key_source
-    clock = pygame.time.Clock()
+    # The loop works on tiny tensors: with more threads each op may wait for a worker thread to
+    # be scheduled, which on a busy machine costs tens of milliseconds per frame.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    window: _Window | None = None
     scores: list[int] = []
     try:
+        observation, info = env.reset(seed=seed)
+        picture = env.render()
+        window = _Window(picture.shape[0], picture.shape[1], cell_pixels)
+        key_source = pygame_key_source() if key_source is None else key_source
+        clock = pygame.time.Clock()
         while episodes == 0 or len(scores) < episodes:
             if len(scores) > 0:
                 observation, info = env.reset()
@@ -252,8 +257,10 @@ def play_session(
             if on_episode is not None:
                 on_episode(len(scores), info["score"])
     finally:
-        window.close()
+        if window is not None:
+            window.close()
         env.close()
+        torch.set_num_threads(threads)
     return scores
 
 

@@ -29,6 +29,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
+from tqdm.auto import tqdm
 
 from hybrid_torchrl.data import EpisodeRecorder, ExpertDataset
 from hybrid_torchrl.data.meta import write_json_atomic
@@ -139,7 +140,8 @@ def run_discrete(
             return
         print(f"[{task.name}] {name} ...", flush=True)
         started = time.monotonic()
-        facts = work() or {}
+        facts = work()
+        facts = facts if isinstance(facts, dict) else {}
         timings[name] = time.monotonic() - started
         run.mark(name, seconds=round(timings[name], 2), **facts)
 
@@ -169,6 +171,7 @@ def run_discrete(
             seed=seed + 1,
             num_envs=config.data.record_envs,
             device="cpu",
+            progress=progress,
         )
         return {"source": "human_proxy"}
 
@@ -180,17 +183,14 @@ def run_discrete(
 
     stage(
         "teacher",
-        lambda: (
-            train_dqn(
-                make_env,
-                config.dqn,
-                teacher_dir,
-                seed=seed,
-                device=device,
-                logger=logger,
-                progress=progress,
-            )
-            and None
+        lambda: train_dqn(
+            make_env,
+            config.dqn,
+            teacher_dir,
+            seed=seed,
+            device=device,
+            logger=logger,
+            progress=progress,
         ),
     )
     probe_env = make_env(1, seed)
@@ -199,20 +199,18 @@ def run_discrete(
     # 3. RL-expert demonstrations, with the teacher's Q-values stored for distillation
     stage(
         "rl_expert",
-        lambda: (
-            record(
-                task,
-                greedy(teacher),
-                rl_path,
-                frames=config.data.rl_expert_frames,
-                source="rl_expert",
-                policy_id=f"{task.name}-dqn",
-                seed=seed + 2,
-                num_envs=config.data.record_envs,
-                device=device,
-                rename_keys={"action_value": "teacher_action_value"},
-            )
-            and None
+        lambda: record(
+            task,
+            greedy(teacher),
+            rl_path,
+            frames=config.data.rl_expert_frames,
+            source="rl_expert",
+            policy_id=f"{task.name}-dqn",
+            seed=seed + 2,
+            num_envs=config.data.record_envs,
+            device=device,
+            rename_keys={"action_value": "teacher_action_value"},
+            progress=progress,
         ),
     )
 
@@ -222,20 +220,17 @@ def run_discrete(
     for name, student_config in student_configs.items():
         stage(
             name,
-            lambda name=name, student_config=student_config: (
-                train_student(
-                    ExpertDataset.open(rl_path),
-                    ExpertDataset.open(human_path),
-                    student_config,
-                    run.path / "students" / name,
-                    n_actions=task.n_actions,
-                    seed=seed,
-                    device=device,
-                    logger=logger,
-                    name=name,
-                    progress=progress,
-                )
-                and None
+            lambda name=name, student_config=student_config: train_student(
+                ExpertDataset.open(rl_path),
+                ExpertDataset.open(human_path),
+                student_config,
+                run.path / "students" / name,
+                n_actions=task.n_actions,
+                seed=seed,
+                device=device,
+                logger=logger,
+                name=name,
+                progress=progress,
             ),
         )
 
@@ -272,6 +267,7 @@ def run_discrete(
                 device=device,
                 exclude_keys=task.eval_exclude_keys,
                 rename_keys=task.eval_rename_keys,
+                progress=progress,
             )
         return {"agents": list(agents)}
 
@@ -280,11 +276,8 @@ def run_discrete(
     # 7. the report
     stage(
         "report",
-        lambda: (
-            write_report(
-                run.path, task=task, config=config, human_label=human_label, human_path=human_path
-            )
-            and None
+        lambda: write_report(
+            run.path, task=task, config=config, human_label=human_label, human_path=human_path
         ),
     )
     logger_shutdown = getattr(logger, "shutdown", None) or getattr(
@@ -323,6 +316,7 @@ def record(
     episodes: int | None = None,
     rename_keys: dict | None = None,
     exclude_keys: tuple = ("collector",),
+    progress: bool = True,
 ) -> ExpertDataset:
     """Plays ``policy`` in ``num_envs`` games until the dataset at ``path`` holds ``frames``
     transitions (or ``episodes`` episodes), appending to what an interrupted run left there."""
@@ -330,26 +324,34 @@ def record(
     if (path / "meta.json").exists():
         existing = ExpertDataset.open(path)
         done_frames, done_episodes = len(existing), existing.num_episodes
-    if (frames is not None and done_frames >= frames) or (
-        episodes is not None and done_episodes >= episodes
-    ):
+    target, done = (frames, done_frames) if episodes is None else (episodes, done_episodes)
+    if done >= target:
         return ExpertDataset.open(path)
     env = task.make_env(num_envs, seed + done_episodes, device)
     collector = Collector(
         env, policy, frames_per_batch=num_envs * 64, total_frames=-1, device=device
     )
+    unit = "frame" if episodes is None else "episode"
+    bar = tqdm(
+        total=target, initial=done, desc=f"record {path.name}", unit=unit, disable=not progress
+    )
     with ExpertDataset.writer(
         path, source=source, env_id=task.env_id, policy_id=policy_id
     ) as writer:
-        remaining = None if episodes is None else episodes - done_episodes
         recorder = EpisodeRecorder(
-            writer, exclude_keys=exclude_keys, rename_keys=rename_keys, max_episodes=remaining
+            writer,
+            exclude_keys=exclude_keys,
+            rename_keys=rename_keys,
+            max_episodes=None if episodes is None else episodes - done_episodes,
         )
         for batch in collector:
             recorder.extend(batch)
-            if recorder.full or (
-                frames is not None and done_frames + recorder.transitions_written >= frames
-            ):
+            now = done + (
+                recorder.transitions_written if episodes is None else recorder.episodes_written
+            )
+            bar.update(now - bar.n)
+            if now >= target:
                 break
+    bar.close()
     collector.shutdown()
     return ExpertDataset.open(path)

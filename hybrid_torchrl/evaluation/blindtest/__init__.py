@@ -1,15 +1,8 @@
 """The paper's double-blind sensitivity test: clips, a local web page, SQLite answers, a tally.
 
-See :mod:`hybrid_torchrl.evaluation.blindtest.cli` for the ``hybrid-torchrl blindtest`` steps.
+Modules: :mod:`.clips` (``blindtest make``), :mod:`.render` (frame layouts and the renderer
+registry that environment modules add to), :mod:`.kit` (the kit on disk), :mod:`.store` (the
+answers database), :mod:`.server` (``blindtest serve``), :mod:`.tally` (``blindtest tally``) and
+:mod:`.cli`. Nothing is imported here, so that ``register_renderer`` and the server stay cheap to
+import.
 """
-
-from __future__ import annotations
-
-from hybrid_torchrl.evaluation.blindtest.render import (
-    get_renderer,
-    register_renderer,
-    registered_renderers,
-    to_rgb_frames,
-)
-
-__all__ = ["get_renderer", "register_renderer", "registered_renderers", "to_rgb_frames"]

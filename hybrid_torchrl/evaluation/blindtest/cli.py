@@ -4,14 +4,18 @@
 2. ``serve``: a local web page where each participant reads the rules, sees a sample, then labels
    every clip human or machine with an optional comment; answers go to SQLite.
 3. ``tally``: "identified as human (%)" per agent with a 95% Wilson interval, and the comments.
+
+``python -m hybrid_torchrl.evaluation.blindtest.cli serve RUN`` runs the same steps without
+loading the project's other commands (and torch): the server starts in a moment.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-__all__ = ["register"]
+__all__ = ["main", "register"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -99,3 +103,19 @@ def _tally(args: argparse.Namespace) -> int:
     if args.csv is not None:
         print(f"csv: {write_csv(result, args.csv, force=args.force)}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs ``blindtest`` on its own, as the ``hybrid-torchrl`` command would."""
+    parser = argparse.ArgumentParser(prog="python -m hybrid_torchrl.evaluation.blindtest.cli")
+    register(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"))
+    args = parser.parse_args(["blindtest", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"blindtest: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

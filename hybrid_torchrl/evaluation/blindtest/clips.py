@@ -29,7 +29,6 @@ import re
 import secrets
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,87 +36,23 @@ from PIL import Image
 from torch import Tensor
 
 from hybrid_torchrl.data import ExpertDataset
+from hybrid_torchrl.evaluation.blindtest.kit import (
+    KIT_FORMAT,
+    KIT_VERSION,
+    ClipKit,
+    clip_file,
+    kit_dir,
+    load_kit,
+)
 from hybrid_torchrl.evaluation.blindtest.render import get_renderer, scale_factor, to_rgb_frames
 from hybrid_torchrl.evaluation.blindtest.rules import game_info, test_rules
 
-__all__ = [
-    "KIT_FORMAT",
-    "KIT_VERSION",
-    "MAX_FPS",
-    "ClipKit",
-    "clip_file",
-    "kit_dir",
-    "load_kit",
-    "make_clips",
-    "write_gif",
-]
+__all__ = ["MAX_FPS", "make_clips", "write_gif"]
 
-KIT_FORMAT = "hybrid-torchrl-blindtest"
-KIT_VERSION = 1
 DEFAULT_FPS = 15.0
 MAX_FPS = 50.0
 """Browsers play GIF frame delays under 20 ms as 100 ms, so faster clips would play slowly."""
-CLIP_ID = re.compile(r"^[0-9a-f]{16}$")
 AGENT_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-
-
-def kit_dir(run_dir: str | os.PathLike[str]) -> Path:
-    """``RUN/blindtest``."""
-    return Path(run_dir) / "blindtest"
-
-
-def clip_file(kit: Path, clip_id: str) -> Path:
-    """Path of clip ``clip_id`` inside the kit folder ``kit``."""
-    return kit / "clips" / f"clip_{clip_id}.gif"
-
-
-@dataclass(frozen=True)
-class ClipKit:
-    """A finished blind-test kit.
-
-    Attributes:
-        path: the kit folder, ``RUN/blindtest``.
-        manifest: contents of ``manifest.json`` (safe to show participants).
-        labels: contents of ``labels.json`` (the key: never shown to participants).
-    """
-
-    path: Path
-    manifest: dict[str, Any]
-    labels: dict[str, Any]
-
-    @property
-    def clip_ids(self) -> list[str]:
-        """Clip ids in the manifest's shuffled order."""
-        return list(self.manifest["clips"])
-
-    def agent_of(self, clip_id: str) -> str:
-        """The agent that played clip ``clip_id``."""
-        return self.labels["clips"][clip_id]["agent"]
-
-
-def load_kit(run_dir: str | os.PathLike[str]) -> ClipKit:
-    """Reads ``RUN/blindtest/manifest.json`` and ``labels.json`` and checks that they agree."""
-    kit = kit_dir(run_dir)
-    manifest_path, labels_path = kit / "manifest.json", kit / "labels.json"
-    for path in (manifest_path, labels_path):
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"{path} not found: make the clips first with `hybrid-torchrl blindtest make "
-                f"{run_dir}`"
-            )
-    manifest = json.loads(manifest_path.read_text())
-    labels = json.loads(labels_path.read_text())
-    if manifest.get("format") != KIT_FORMAT or manifest.get("version") != KIT_VERSION:
-        raise ValueError(
-            f"{manifest_path} is not a version-{KIT_VERSION} {KIT_FORMAT} manifest "
-            f"(format {manifest.get('format')!r}, version {manifest.get('version')!r})"
-        )
-    if sorted(manifest["clips"]) != sorted(labels["clips"]):
-        raise ValueError(f"{manifest_path} and {labels_path} list different clips")
-    for clip_id in manifest["clips"]:
-        if not CLIP_ID.match(clip_id) or not clip_file(kit, clip_id).is_file():
-            raise FileNotFoundError(f"clip {clip_id!r} listed in {manifest_path} is missing")
-    return ClipKit(path=kit, manifest=manifest, labels=labels)
 
 
 def write_gif(frames: Tensor, path: Path, fps: float, *, scale: int = 1) -> float:

@@ -29,7 +29,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from hybrid_torchrl.evaluation.blindtest.clips import CLIP_ID, ClipKit, clip_file, load_kit
+from hybrid_torchrl.evaluation.blindtest.kit import CLIP_ID, ClipKit, clip_file, load_kit
 from hybrid_torchrl.evaluation.blindtest.store import AnswerStore, BlindTestError
 
 __all__ = ["COOKIE", "BlindTestServer", "make_server", "serve"]

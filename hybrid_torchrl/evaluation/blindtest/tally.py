@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hybrid_torchrl.evaluation.blindtest.clips import load_kit
+from hybrid_torchrl.evaluation.blindtest.kit import load_kit
 from hybrid_torchrl.evaluation.blindtest.store import read_answers
 from hybrid_torchrl.evaluation.metrics import wilson_interval
 

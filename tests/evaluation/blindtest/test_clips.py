@@ -11,7 +11,8 @@ import pytest
 from PIL import Image
 
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.evaluation.blindtest.clips import clip_file, load_kit, make_clips
+from hybrid_torchrl.evaluation.blindtest.clips import make_clips
+from hybrid_torchrl.evaluation.blindtest.kit import clip_file, load_kit
 from hybrid_torchrl.evaluation.blindtest.render import to_rgb_frames
 
 from .conftest import AGENTS, SIZE, render_dots

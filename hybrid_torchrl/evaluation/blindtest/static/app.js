@@ -47,18 +47,25 @@ function showClip() {
   show("test");
   const number = progress.answered.length + 1;
   $("progress").textContent = `Clip ${number} of ${progress.clips.length}`;
-  // A fresh query restarts the GIF from its first frame.
-  $("clip").src = `/clips/${clip}.gif?t=${Date.now()}`;
-  $("clip").dataset.clipId = clip;
   $("answer-form").reset();
   $("wait-note").hidden = false;
   if (waitTimer !== null) clearTimeout(waitTimer);
+  // Answers open once the clip has played through once, counted from when it has loaded.
+  waitTimer = -1;
+  $("clip").dataset.clipId = clip;
+  // A fresh query restarts the GIF from its first frame.
+  $("clip").src = `/clips/${clip}.gif?t=${Date.now()}`;
+  updateSubmit();
+}
+
+function clipLoaded() {
+  if (waitTimer === null) return;
+  if (waitTimer !== -1) clearTimeout(waitTimer);
   waitTimer = setTimeout(() => {
     waitTimer = null;
     $("wait-note").hidden = true;
     updateSubmit();
   }, manifest.seconds * 1000);
-  updateSubmit();
 }
 
 async function start(event) {
@@ -118,6 +125,8 @@ async function init() {
 }
 
 $("start-form").addEventListener("submit", start);
+$("clip").addEventListener("load", clipLoaded);
+$("clip").addEventListener("error", () => showError("The clip could not be loaded: reload the page."));
 $("answer-form").addEventListener("submit", answer);
 for (const radio of document.querySelectorAll('input[name="answer"]')) {
   radio.addEventListener("change", updateSubmit);

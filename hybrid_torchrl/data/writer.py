@@ -20,6 +20,7 @@ from tensordict import TensorDictBase
 
 import hybrid_torchrl
 from hybrid_torchrl.data.meta import (
+    CHECKSUM_ALGORITHM,
     DATA_DIR,
     FORMAT_NAME,
     LOCK_FILE,
@@ -299,6 +300,7 @@ class DatasetWriter:
                 "tensordict": tensordict.__version__,
                 "torch": torch.__version__,
             },
+            "checksum_algorithm": CHECKSUM_ALGORITHM,
             "num_episodes": 0,
             "num_transitions": 0,
             "observation_spec": {},

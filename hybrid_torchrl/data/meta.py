@@ -4,7 +4,7 @@ A dataset is a folder::
 
     PATH/
       meta.json                   # the commit record: everything below is described here
-      data/observation.memmap     # one raw little-endian file per TensorDict leaf,
+      data/observation.memmap     # one raw file per TensorDict leaf (no header),
       data/action.memmap          # batch dimension = transitions, laid out like
       data/next/reward.memmap     # ``TensorDict.memmap`` names them
       ...
@@ -30,6 +30,7 @@ import json
 import math
 import os
 import re
+import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -222,6 +223,11 @@ def read_meta(path: Path) -> dict[str, Any]:
         raise DatasetError(
             f"{str(path)!r} was written with dataset schema {version}, newer than the schema "
             f"{SCHEMA_VERSION} this version of hybrid-torchrl reads: upgrade hybrid-torchrl."
+        )
+    if meta.get("byte_order") != sys.byteorder:
+        raise DatasetError(
+            f"{str(meta_path)!r}: the data is {meta.get('byte_order')!r}-endian, this machine "
+            f"reads {sys.byteorder!r}-endian memory maps"
         )
     if meta.get("checksum_algorithm") != CHECKSUM_ALGORITHM:
         raise DatasetError(

@@ -7,6 +7,7 @@ import fcntl
 import math
 import os
 import re
+import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -300,6 +301,8 @@ class DatasetWriter:
                 "tensordict": tensordict.__version__,
                 "torch": torch.__version__,
             },
+            # Leaf files hold the tensors' bytes as they are in memory.
+            "byte_order": sys.byteorder,
             "checksum_algorithm": CHECKSUM_ALGORITHM,
             "num_episodes": 0,
             "num_transitions": 0,

@@ -181,6 +181,11 @@ class TrajectoryJudge:
         n_actions: number of discrete actions (actions stored as indices ``[T]`` or one-hot
             ``[T, n_actions]``), or ``None`` for continuous actions.
         stride: steps between the starts of consecutive windows (default ``window // 2``).
+        differences: each step also carries its change from the previous step of the episode
+            (zeros at the first step). Jerks and action flips are then first-order inputs rather
+            than something the network must learn to compute, which on a few hundred windows made
+            the held-out accuracy less dependent on the seed; the per-episode offsets of the
+            features matter less.
         hidden: channels of the convolutions and width of the MLP's hidden layer.
         lr: Adam learning rate.
         batch_size: windows per gradient step.
@@ -198,6 +203,7 @@ class TrajectoryJudge:
         action_key: NestedKey | None = "action",
         n_actions: int | None = None,
         stride: int | None = None,
+        differences: bool = True,
         hidden: int = 64,
         lr: float = 1e-3,
         batch_size: int = 64,
@@ -222,6 +228,7 @@ class TrajectoryJudge:
             raise ValueError(f"lr must be > 0, got {lr}")
         self.window = window
         self.stride = stride
+        self.differences = differences
         self.feature_keys = feature_keys
         self.action_key = action_key
         self.n_actions = n_actions
@@ -244,7 +251,8 @@ class TrajectoryJudge:
             episode: TensorDict with batch ``[T]``.
 
         Returns:
-            ``[T, F]`` float tensor: flattened features then the action encoding.
+            ``[T, F]`` float tensor: flattened features then the action encoding, then (with
+            ``differences``) the change of each of those from the previous step.
         """
         steps = episode.batch_size[0]
         parts = []
@@ -260,7 +268,11 @@ class TrajectoryJudge:
                 raise ValueError(f"action key {self.action_key!r} not in episode")
             action = episode.get(self.action_key)
             parts.append(self._encode_action(action, steps))
-        return torch.cat(parts, dim=-1)
+        features = torch.cat(parts, dim=-1)
+        if not self.differences:
+            return features
+        change = torch.cat([torch.zeros_like(features[:1]), features[1:] - features[:-1]])
+        return torch.cat([features, change], dim=-1)
 
     def _encode_action(self, action: Tensor, steps: int) -> Tensor:
         if self.n_actions is None:

@@ -85,6 +85,14 @@ def test_continuous_actions_and_one_hot_storage() -> None:
     one_hot_ep["action"] = torch.nn.functional.one_hot(index_ep["action"], N_ACTIONS)
     discrete = TrajectoryJudge(window=8, n_actions=N_ACTIONS)
     assert torch.equal(discrete.windows([index_ep]), discrete.windows([one_hot_ep]))
+    # with differences, each step carries x_t and x_t - x_(t-1) (zeros at the first step)
+    steps = discrete.step_features(index_ep)
+    plain = TrajectoryJudge(window=8, n_actions=N_ACTIONS, differences=False)
+    x = plain.step_features(index_ep)
+    assert x.shape == (32, N_ACTIONS + 3) and steps.shape == (32, 2 * (N_ACTIONS + 3))
+    assert torch.equal(steps[:, : x.shape[1]], x)
+    assert torch.equal(steps[0, x.shape[1] :], torch.zeros(x.shape[1]))
+    assert torch.equal(steps[1:, x.shape[1] :], x[1:] - x[:-1])
 
 
 class _FakeDataset:
@@ -130,3 +138,42 @@ def test_bad_input_is_rejected() -> None:
         judge.windows(bad)
     with pytest.raises(ValueError, match="single TensorDict"):
         as_episodes(bad[0])
+
+
+def _write_dataset(path, episodes: list[TensorDict], source: str):
+    from hybrid_torchrl.data import ExpertDataset
+
+    with ExpertDataset.writer(path, source=source, env_id="Toy/Sticky-v0") as writer:
+        for episode in episodes:
+            steps = episode.batch_size[0]
+            done = torch.zeros(steps, 1, dtype=torch.bool)
+            done[-1] = True
+            full = episode.clone()
+            full["observation"] = episode["state"]
+            full["next"] = TensorDict(
+                {
+                    "observation": episode["state"],
+                    "reward": torch.zeros(steps, 1),
+                    "done": done,
+                    "terminated": done.clone(),
+                    "truncated": torch.zeros(steps, 1, dtype=torch.bool),
+                },
+                batch_size=[steps],
+            )
+            writer.add_episode(full)
+    return ExpertDataset.open(path)
+
+
+def test_expert_dataset_folders_as_input(tmp_path) -> None:
+    human = _write_dataset(
+        tmp_path / "proxy", sticky_episodes(12, 96, p_change=0.05, seed=1), "human_proxy"
+    )
+    machine = _write_dataset(
+        tmp_path / "dqn", sticky_episodes(12, 96, p_change=0.9, seed=2), "agent"
+    )
+    assert len(as_episodes(tmp_path / "proxy")) == 12
+    judge = TrajectoryJudge(window=16, n_actions=N_ACTIONS)
+    report = judge.fit(str(tmp_path / "proxy"), machine, seed=0, epochs=30)
+    assert report.heldout_accuracy > 0.9
+    scores = judge.score_agents({"human_proxy": human, "dqn": tmp_path / "dqn"})
+    assert scores["human_proxy"] > 90.0 and scores["dqn"] < 10.0

@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--port", type=int, default=8765)
     serve.set_defaults(func=_serve)
 
-    tally = commands.add_parser("tally", help="identified-as-human % per agent, with comments")
+    tally = commands.add_parser("tally", help="identified-as-human %% per agent, with comments")
     tally.add_argument("run", type=Path)
     tally.add_argument("--csv", type=Path, default=None, help="also write a CSV per agent")
     tally.add_argument("--force", action="store_true", help="overwrite an existing --csv file")

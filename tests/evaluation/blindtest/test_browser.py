@@ -131,8 +131,14 @@ def cli_server(run: Path) -> Iterator[str]:
                 process.wait()
 
 
-def take_test(url: str, participant: str, choose, comment: str) -> list[tuple[str, str]]:
-    """One participant in a fresh browser answers every clip; returns (clip id, answer)."""
+def take_test(
+    url: str, participant: str, choose, comment: str, *, taken: str | None = None
+) -> list[tuple[str, str]]:
+    """One participant in a fresh browser answers every clip; returns (clip id, answer).
+
+    With ``taken``, the participant first tries that id, which has already taken the test, and
+    must be refused with the server's message before going on under their own id.
+    """
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as ec
     from selenium.webdriver.support.ui import WebDriverWait
@@ -146,6 +152,13 @@ def take_test(url: str, participant: str, choose, comment: str) -> list[tuple[st
         sample = driver.find_element(By.ID, "sample-box")
         assert sample.is_displayed() and "SAMPLE" in sample.text
         assert "not part of the test" in sample.text
+        if taken is not None:
+            driver.find_element(By.ID, "participant-id").send_keys(taken)
+            driver.find_element(By.ID, "start").click()
+            wait.until(ec.visibility_of_element_located((By.ID, "error")))
+            assert "already taken the test" in driver.find_element(By.ID, "error").text
+            assert not driver.find_element(By.ID, "test").is_displayed()
+            driver.find_element(By.ID, "participant-id").clear()
         driver.find_element(By.ID, "participant-id").send_keys(participant)
         driver.find_element(By.ID, "start").click()
         while True:
@@ -194,27 +207,14 @@ def test_two_participants_in_chromium(make_run, capsys) -> None:
             lambda c: "human" if kit.agent_of(c) == "human_proxy" else "machine",
             "calm",
         )
+        # Bob first tries Alice's id: a second attempt under her id is refused.
         second = take_test(
-            url, "bob", lambda c: "human" if kit.agent_of(c) == "hybrid" else "machine", "fast"
+            url,
+            "bob",
+            lambda c: "human" if kit.agent_of(c) == "hybrid" else "machine",
+            "fast",
+            taken="alice",
         )
-        # The same participant id from another browser is refused, with the server's message.
-        from selenium.webdriver.common.by import By
-        from selenium.webdriver.support.ui import WebDriverWait
-
-        with chromium() as driver:
-            driver.get(url)
-            WebDriverWait(driver, 20).until(lambda d: d.find_element(By.ID, "intro").is_displayed())
-            driver.find_element(By.ID, "participant-id").send_keys("alice")
-            driver.find_element(By.ID, "start").click()
-            error = WebDriverWait(driver, 20).until(
-                lambda d: (
-                    d.find_element(By.ID, "error")
-                    if d.find_element(By.ID, "error").is_displayed()
-                    else None
-                )
-            )
-            assert "already taken the test" in error.text
-            assert not driver.find_element(By.ID, "test").is_displayed()
 
     assert sorted(c for c, _ in first) == sorted(kit.clip_ids)
     assert sorted(c for c, _ in second) == sorted(kit.clip_ids)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from hybrid_torchrl.cli import main
 from hybrid_torchrl.evaluation.blindtest.kit import load_kit
 from hybrid_torchrl.evaluation.blindtest.store import AnswerStore
@@ -52,3 +54,16 @@ def test_bad_arguments_exit_2(make_run, capsys) -> None:
     assert "seconds must be > 0" in capsys.readouterr().err
     assert main(["blindtest", "serve", str(run)]) == 2
     assert "blindtest make" in capsys.readouterr().err
+
+
+def test_help_of_every_step(capsys) -> None:
+    for argv in (
+        ["blindtest"],
+        ["blindtest", "make"],
+        ["blindtest", "serve"],
+        ["blindtest", "tally"],
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--help"])
+        assert exit_info.value.code == 0
+    assert "identified-as-human % per agent" in capsys.readouterr().out

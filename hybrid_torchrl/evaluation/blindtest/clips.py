@@ -29,6 +29,7 @@ import re
 import secrets
 import shutil
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -169,8 +170,8 @@ def make_clips(
         run_dir: the run folder holding ``rollouts/``.
         clips_per_agent: clips per agent (the paper: 2).
         seconds: length of each clip (the paper: 15 s, 30 s for TORCS).
-        fps: the rollouts' steps per second; default: the dataset metadata's ``"fps"``, else 15.
-            One recorded step is one frame.
+        fps: the rollouts' steps per second; default: the dataset metadata's ``"fps"``, else 15
+            with a warning. One recorded step is one frame.
         seed: seed of the episode/segment choice and of the order (``None``: random).
         min_size: frames are upscaled (nearest neighbour, integer factor) until their shorter
             side is at least this many pixels; 0 keeps them as recorded.
@@ -201,6 +202,14 @@ def make_clips(
 
     plans: list[dict[str, Any]] = []
     spare: dict[str, list[int]] = {}
+    guessed = [n for n, d in datasets.items() if fps is None and "fps" not in d.user_metadata]
+    if guessed:
+        # A wrong rate plays the clips too fast or too slow, which participants would notice.
+        warnings.warn(
+            f"no 'fps' in the metadata of {', '.join(guessed)}: assuming {DEFAULT_FPS:g} steps "
+            "per second; pass fps (--fps) with the environment's real rate",
+            stacklevel=2,
+        )
     for name, dataset in datasets.items():
         agent_fps = float(fps if fps is not None else dataset.user_metadata.get("fps", DEFAULT_FPS))
         if not 0.0 < agent_fps <= MAX_FPS:

@@ -118,7 +118,8 @@ def test_bad_runs_are_refused_and_leave_nothing(make_run, tmp_path: Path) -> Non
 
 def test_fps_default_without_metadata(make_run) -> None:
     run = make_run(fps=None, steps=40)
-    kit = make_clips(run, seconds=2.0, clips_per_agent=1, seed=0, sample=False)
+    with pytest.warns(UserWarning, match="assuming 15 steps per second"):
+        kit = make_clips(run, seconds=2.0, clips_per_agent=1, seed=0, sample=False)
     assert {kit.labels["clips"][c]["frames"] for c in kit.clip_ids} == {30}  # 15 fps default
     assert not (kit.path / "sample.gif").exists()
     assert kit.manifest["sample"] is False

@@ -213,10 +213,10 @@ class TorcsHumanProxy(_ScriptedDriver):
             self._steer = np.zeros(batch)
             self._noise = np.zeros(batch)
         elif is_init is not None and np.any(is_init):
-            mask = np.asarray(is_init, dtype=bool)
-            self._history[:, mask] = features[mask]
-            self._steer[mask] = 0.0
-            self._noise[mask] = 0.0
+            mask = np.asarray(is_init, dtype=bool).reshape(batch)
+            self._history = np.where(mask[None, ..., None], features[None], self._history)
+            self._steer = np.where(mask, 0.0, self._steer)
+            self._noise = np.where(mask, 0.0, self._noise)
         # Shift in the newest observation; act on the oldest one.
         self._history = np.concatenate([self._history[1:], features[None]], axis=0)
         action = control(self._history[0], p)

@@ -319,7 +319,7 @@ class TorcsEnv(gym.Env):
                 raise
             log.warning("TORCS failed mid-episode, truncating it: %s", error)
             info = self._info(self._last, 0)
-            info["bridge_error"] = 1.0
+            info["bridge_error"] = np.float64(1.0)
             return self._features.copy(), reward, False, True, info
         self._last = obs
         self._features = paper_features(obs.values)
@@ -468,18 +468,21 @@ class TorcsEnv(gym.Env):
 
     def _info(self, obs: Observation, code: int) -> dict[str, Any]:
         values = obs.values
-        return {
-            "distance_raced": float(values[_DIST]),
-            "laps": float(values[_LAPS]),
-            "speed": float(values[_SPEED]),
-            "damage": float(values[_DAMAGE]),
-            "collisions": float(self._collisions),
-            "offtrack_events": float(self._offtrack_events),
-            "time": float(values[_TIME]),
-            "termination_code": float(code),
+        # numpy scalars (floats to gymnasium users) because torchrl's info reader wants dtypes.
+        info: dict[str, Any] = {
+            "distance_raced": values[_DIST],
+            "laps": values[_LAPS],
+            "speed": values[_SPEED],
+            "damage": values[_DAMAGE],
+            "collisions": self._collisions,
+            "offtrack_events": self._offtrack_events,
+            "time": values[_TIME],
+            "termination_code": code,
             "bridge_error": 0.0,
-            "termination_reason": TERMINATION_REASONS[code],
         }
+        info = {key: np.float64(value) for key, value in info.items()}
+        info["termination_reason"] = TERMINATION_REASONS[code]
+        return info
 
 
 _DIST = FIELD_SLICES["distRaced"].start

@@ -385,7 +385,9 @@ def install(
     do("apt-get source torcs", lambda: headers_ready(version), lambda: fetch_headers(version))
     do("build robot", lambda: robot_ready(version), lambda: build_robot(version))
     total = sum(seconds for _, _, seconds in rows)
-    log(f"torcs install: all steps done ({total:.1f} s); robot: {find_torcs().robot_library}")  # type: ignore[union-attr]
+    installation = find_torcs()
+    where = installation.robot_library if installation is not None else "?"
+    log(f"torcs install: all steps done ({total:.1f} s); robot: {where}")
     return rows
 
 

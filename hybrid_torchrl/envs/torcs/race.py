@@ -91,7 +91,7 @@ class RaceSpec:
 
 def _track_fixes_grid(track_xml: Path) -> bool:
     text = re.sub(r"<!--.*?-->", "", track_xml.read_text(errors="replace"), flags=re.S)
-    return '<section name="Starting Grid">' in text
+    return re.search(r'<section\s+name\s*=\s*"Starting Grid"', text) is not None
 
 
 def _render(template: str, **values: object) -> str:

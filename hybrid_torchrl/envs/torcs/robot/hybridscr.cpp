@@ -380,7 +380,6 @@ void wait_for_scr_client(Bridge *b) {
 
 // SCR exchange for one tick. Returns the command the client sent.
 uint32_t exchange_scr(Bridge *b, const Observation &obs, uint32_t flags) {
-    if (!b->identified) wait_for_scr_client(b);
     std::string text = format_scr(obs);
     send_text(b, text.c_str());
     if (flags & kFlagCarOut) {
@@ -429,6 +428,8 @@ void drive_bridge(tCarElt *car, tSituation *s) {
         return;
     }
     if (b->tick == 0 && b->mode == MODE_BINARY) drain(b);
+    // The client's rangefinder angles come with its identification: wait for it first.
+    if (b->mode == MODE_SCR && !b->identified) wait_for_scr_client(b);
     update_distance(b, car);
     Observation obs;
     fill_observation(b, car, s, &obs);

@@ -1,0 +1,375 @@
+"""The TORCS bridge against the real simulator (``hybrid-torchrl torcs install`` puts it there).
+
+These tests fail, not skip, when TORCS is missing: CI installs it through scripts/test.sh.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from hybrid_torchrl.envs.torcs import (
+    ENV_ID,
+    FEATURE_SLICES,
+    INFO_KEYS,
+    CenterLineDriver,
+    RaceSpec,
+    TorcsBridgeError,
+    TorcsEnv,
+    TorcsHumanProxy,
+    TorcsNotInstalledError,
+    make_torcs_env,
+    protocol,
+    require_torcs,
+)
+from hybrid_torchrl.envs.torcs.process import TorcsProcess
+from hybrid_torchrl.envs.torcs.serve import start_server
+
+pytestmark = pytest.mark.torcs
+
+
+@pytest.fixture(scope="module")
+def installation():
+    try:
+        return require_torcs()
+    except TorcsNotInstalledError as error:
+        pytest.fail(f"TORCS is needed here: {error}", pytrace=False)
+
+
+def drive(env: TorcsEnv, driver, steps: int | None = None):
+    """Runs one episode (or ``steps`` steps); returns (steps, total reward, last info, ended)."""
+    obs, info = env.reset()
+    total, n = 0.0, 0
+    while steps is None or n < steps:
+        obs, reward, terminated, truncated, info = env.step(driver.act(obs))
+        total += reward
+        n += 1
+        if terminated or truncated:
+            return n, total, info, True
+    return n, total, info, False
+
+
+def test_install_is_complete_and_rangefinders_match_torcs_geometry(installation):
+    assert installation.robot_library.is_file()
+    assert installation.robot_xml.is_file()
+    # The robot's analytic rangefinders against a 5 cm march asking TORCS's own
+    # RtTrackGlobal2Local whether each point is on the track.
+    process = TorcsProcess(
+        installation, RaceSpec(track="g-track-1"), {"HYBRID_TORCS_SELFTEST": "12"}
+    )
+    try:
+        assert process.popen.wait(timeout=60) == 0
+        line = next(
+            x for x in process.log_tail(60).splitlines() if x.startswith("hybridscr selftest")
+        )
+    finally:
+        process.close()
+    fields = line.split()
+    rays = int(fields[fields.index("rays") + 1])
+    max_error = float(fields[fields.index("max_error") + 1])
+    mean_error = float(fields[fields.index("mean_error") + 1])
+    assert rays == 12 * 9 * 19
+    assert max_error < 0.6 and mean_error < 0.05, line
+
+
+def test_headless_episode_observation_reward_and_restart(installation):
+    env = gym.make(ENV_ID, max_episode_seconds=3.0).unwrapped
+    try:
+        assert isinstance(env, TorcsEnv)
+        obs, info = env.reset()
+        assert obs.shape == (65,) and obs.dtype == np.float32 and np.all(np.isfinite(obs))
+        assert set(INFO_KEYS) <= set(info) and info["distance_raced"] == 0.0
+        assert abs(obs[FEATURE_SLICES["trackPos"]][0]) < 1.0
+        pid = env.process.pid
+        n, total, info, ended = drive(env, CenterLineDriver())
+        assert ended and info["termination_reason"] == "" and n > 100
+        # 3 s of simulated time, the reward is the distance raced.
+        assert info["time"] == pytest.approx(3.0, abs=0.05)
+        assert total == pytest.approx(info["distance_raced"], rel=1e-9) and total > 20.0
+        assert info["speed"] > 30.0 and info["damage"] == 0.0
+        raw = env.raw
+        assert raw["gear"] >= 2  # the robot shifted up by itself
+        # A reset is a new race in the same TORCS process, from the same grid position.
+        obs2, info2 = env.reset()
+        assert env.process.pid == pid and info2["distance_raced"] == 0.0
+        np.testing.assert_allclose(obs2, obs, atol=1e-3)
+    finally:
+        env.close()
+
+
+def test_termination_rules(installation):
+    env = TorcsEnv(max_episode_seconds=30.0, stuck_seconds=1.0, offtrack_seconds=0.2)
+    try:
+        env.reset()
+        # Standing still on the brake: no progress.
+        for _ in range(200):
+            _, _, terminated, truncated, info = env.step(np.array([0.0, -1.0]))
+            if terminated or truncated:
+                break
+        assert terminated and info["termination_reason"] == "stuck" and 0.9 < info["time"] < 1.3
+    finally:
+        env.close()
+    env = TorcsEnv(max_episode_seconds=30.0, offtrack_seconds=0.2)
+    try:
+        env.reset()
+        # A bit of steering and full throttle: off the track.
+        for _ in range(2000):
+            _, _, terminated, truncated, info = env.step(np.array([0.3, 1.0]))
+            if terminated or truncated:
+                break
+        assert terminated and info["termination_reason"] == "off_track"
+        assert info["offtrack_events"] >= 1
+        with pytest.raises(RuntimeError, match="call reset"):
+            env.step(np.array([0.0, 0.0]))
+        with pytest.raises(ValueError, match="2 finite numbers"):
+            env.reset()
+            env.step(np.array([0.0, np.nan]))
+    finally:
+        env.close()
+
+
+def test_obstacles_are_parked_ahead_and_hit(installation):
+    env = TorcsEnv(
+        obstacles=2, obstacle_spacing=40.0, max_episode_seconds=12.0, offtrack_seconds=None
+    )
+    try:
+        obs, _ = env.reset()
+        opponents = obs[FEATURE_SLICES["opponents"]] * 200.0
+        seen = np.flatnonzero(opponents < 199.0)
+        # Two cars ahead (sectors 14-21 cover -40..+40 degrees), 40 and 80 m away.
+        assert len(seen) == 2 and all(14 <= s <= 21 for s in seen), opponents
+        # 40 and 80 m along the track; straight-line distances are shorter where it bends.
+        near, far = np.sort(opponents[seen])
+        assert 37.0 < near < 42.0 and 65.0 < far < 82.0
+        # Straight on at full throttle: into the first parked car, which stays put.
+        start = env.raw
+        for _ in range(600):
+            _, _, terminated, truncated, info = env.step(np.array([0.0, 1.0]))
+            if info["collisions"] > 0 or terminated or truncated:
+                break
+        assert info["collisions"] >= 1 and info["damage"] > 0
+        assert start["distRaced"] == 0.0 and env.raw["distRaced"] < 45.0  # stopped by the car
+    finally:
+        env.close()
+
+
+def test_two_envs_side_by_side(installation):
+    envs = [TorcsEnv(max_episode_seconds=2.0), TorcsEnv(max_episode_seconds=2.0, track="forza")]
+    try:
+        observations = [env.reset()[0] for env in envs]
+        assert envs[0].process.pid != envs[1].process.pid
+        assert envs[0]._link.port != envs[1]._link.port
+        driver = CenterLineDriver()
+        done = [False, False]
+        distances = [0.0, 0.0]
+        while not all(done):
+            for i, env in enumerate(envs):
+                if done[i]:
+                    continue
+                observations[i], _, terminated, truncated, info = env.step(
+                    driver.act(observations[i])
+                )
+                distances[i] = info["distance_raced"]
+                done[i] = terminated or truncated
+        assert all(d > 10.0 for d in distances)
+        assert envs[0].raw["trackLength"] != envs[1].raw["trackLength"]  # two tracks really
+    finally:
+        for env in envs:
+            env.close()
+
+
+def test_killed_torcs_is_detected_and_replaced(installation):
+    env = TorcsEnv(max_episode_seconds=5.0)
+    try:
+        obs, _ = env.reset()
+        for _ in range(20):
+            obs, *_ = env.step(np.array([0.0, 1.0]))
+        old = env.process.pid
+        os.kill(old, signal.SIGKILL)
+        start = time.monotonic()
+        _, reward, terminated, truncated, info = env.step(np.array([0.0, 1.0]))
+        assert truncated and not terminated and info["bridge_error"] == 1.0 and reward == 0.0
+        assert time.monotonic() - start < 5.0
+        obs, info = env.reset()
+        assert env.process.pid != old and env.restarts == 1 and info["distance_raced"] == 0.0
+        _, _, _, _, info = env.step(np.array([0.0, 1.0]))
+        assert info["bridge_error"] == 0.0
+    finally:
+        env.close()
+
+
+def test_hung_torcs_times_out_and_raise_mode(installation):
+    env = TorcsEnv(max_episode_seconds=5.0, step_timeout=1.0, on_bridge_error="raise")
+    try:
+        env.reset()
+        env.step(np.array([0.0, 1.0]))
+        hung = env.process.pid
+        os.kill(hung, signal.SIGSTOP)  # alive but silent
+        start = time.monotonic()
+        with pytest.raises(TorcsBridgeError, match="sent nothing wanted for 1.0 s"):
+            env.step(np.array([0.0, 1.0]))
+        assert 0.9 < time.monotonic() - start < 3.0
+        with pytest.raises(ProcessLookupError):
+            os.kill(hung, 0)  # the hung TORCS was killed
+        env.reset()
+        assert env.process.pid != hung
+        env.step(np.array([0.0, 1.0]))
+    finally:
+        env.close()
+
+
+def _scr_exchange(sock: socket.socket, text: str) -> str:
+    sock.send(text.encode())
+    return sock.recv(4096).decode().rstrip("\x00")
+
+
+def _identify(sock: socket.socket, angles: list[float], seconds: float = 20.0) -> str:
+    """Sends the SCR init message until the server answers (as SCR clients do)."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            return _scr_exchange(sock, protocol.format_scr_init(angles))
+        except (TimeoutError, ConnectionRefusedError):
+            time.sleep(0.05)  # TORCS has not opened the port yet
+    return ""
+
+
+def test_scr_server_with_a_plain_udp_client(installation):
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    process = start_server(RaceSpec(races=3), port=port)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(1.0)
+    sock.connect(("127.0.0.1", port))
+    try:
+        angles = [-90 + 10 * i for i in range(19)]
+        assert _identify(sock, angles) == "***identified***"
+        sensors = protocol.parse_scr(sock.recv(4096).decode())
+        assert [name for name, _ in protocol.SCR_FIELDS] == list(sensors)
+        assert len(sensors["track"]) == 19 and len(sensors["opponents"]) == 36
+        assert len(sensors["focus"]) == 5 and len(sensors["wheelSpinVel"]) == 4
+        # With the client's angles the side rangefinders (-90, +90) see the track edges.
+        assert sensors["track"][0] + sensors["track"][18] == pytest.approx(15.0, abs=0.5)
+        gear = 1
+        for _ in range(300):
+            angle, pos, speed = sensors["angle"][0], sensors["trackPos"][0], sensors["speedX"][0]
+            rpm = sensors["rpm"][0]
+            if rpm > 8000 and gear < 6:
+                gear += 1
+            action = {"accel": 1.0 if speed < 80 else 0.0, "gear": gear,
+                      "steer": (angle - 0.5 * pos) / 0.366}  # fmt: skip
+            sensors = protocol.parse_scr(_scr_exchange(sock, protocol.format_scr_action(action)))
+        assert sensors["distRaced"][0] > 50.0 and abs(sensors["trackPos"][0]) < 1.0
+        assert sensors["gear"][0] == gear > 1
+        # meta 1: restart, then the client identifies again and starts from the grid.
+        assert _scr_exchange(sock, protocol.format_scr_action({"meta": 1})) == "***restart***"
+        assert _identify(sock, angles) == "***identified***"
+        sensors = protocol.parse_scr(sock.recv(4096).decode())
+        assert sensors["distRaced"][0] == 0.0 and sensors["curLapTime"][0] < 0.1
+        assert process.alive()
+    finally:
+        sock.close()
+        process.close()
+
+
+def test_port_in_use_is_refused(installation):
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    try:
+        with pytest.raises(ValueError, match="cannot listen on UDP"):
+            start_server(RaceSpec(), port=busy.getsockname()[1])
+    finally:
+        busy.close()
+
+
+def test_torchrl_env_rollout_with_the_human_proxy(installation):
+    env = make_torcs_env(max_episode_seconds=2.0)
+    try:
+        td = env.rollout(500, TorcsHumanProxy(), break_when_any_done=True)
+        assert td["observation"].shape[-1] == 65 and td["action"].shape[-1] == 2
+        assert td["is_init"][0].item() and not td["is_init"][1:].any()
+        assert td["next", "truncated"][-1].item() and td.shape[0] > 50
+        distance = td["next", "distance_raced"]
+        assert distance.dtype == torch.float64 and distance[-1].item() > 5.0
+        assert td["next", "reward"].sum().item() == pytest.approx(distance[-1].item(), rel=1e-4)
+    finally:
+        env.close()
+
+
+def test_proxy_drives_human_like_and_slower_than_the_strong_driver(installation, capsys):
+    env = TorcsEnv(max_episode_seconds=20.0)
+    try:
+        results = {}
+        for name, driver in (
+            ("centre_line", CenterLineDriver()),
+            ("human_proxy", TorcsHumanProxy()),
+        ):
+            steps, total, info, ended = drive(env, driver)
+            assert ended and info["termination_reason"] == "", (name, info)
+            assert info["damage"] == 0.0 and info["offtrack_events"] == 0
+            results[name] = (info["distance_raced"], info["distance_raced"] / info["time"] * 3.6)
+        with capsys.disabled():
+            for name, (distance, speed) in results.items():
+                print(
+                    f"\n  {name}: {distance:.0f} m in 20 s, {speed:.1f} km/h average on g-track-1"
+                )
+        proxy, strong = results["human_proxy"][0], results["centre_line"][0]
+        assert 200.0 < proxy < 0.9 * strong
+    finally:
+        env.close()
+
+
+def test_recording_loop_writes_finished_episodes(installation, tmp_path):
+    from hybrid_torchrl.data import ExpertDataset
+    from hybrid_torchrl.envs.torcs.play import record_episodes
+
+    # The loop of `play torcs` with a scripted input source instead of a person's devices,
+    # so the data is labelled human_proxy.
+    env = TorcsEnv(max_episode_seconds=1.5, offtrack_seconds=None, reverse_seconds=None)
+    proxy = TorcsHumanProxy()
+    try:
+        with ExpertDataset.writer(
+            tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
+        ) as writer:
+            summaries = record_episodes(env, proxy.act, episodes=2, writer=writer)
+        calls = iter(range(10**6))
+        # Stopping mid-episode records nothing for that episode.
+        with ExpertDataset.writer(
+            tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
+        ) as writer:
+            cut = record_episodes(
+                env, proxy.act, episodes=0, writer=writer, should_stop=lambda: next(calls) > 20
+            )
+    finally:
+        env.close()
+    assert len(summaries) == 2 and cut == []
+    data = ExpertDataset.open(tmp_path / "demo")
+    assert data.num_episodes == 2 and data.source == "human_proxy" and data.env_id == ENV_ID
+    first = data.episode(0)
+    assert first["observation"].shape[1:] == (65,) and first["action"].shape[1:] == (2,)
+    assert first["next", "truncated"][-1].item() and not first["next", "done"][:-1].any()
+    assert data.episode_returns[0] == pytest.approx(summaries[0]["return"], rel=1e-5)
+    assert data.episode_lengths[0] == summaries[0]["steps"] > 50
+
+
+def test_exhausted_race_file_starts_a_new_torcs(installation):
+    env = TorcsEnv(max_episode_seconds=0.5, races_per_process=2)
+    try:
+        pids = []
+        for _ in range(3):
+            env.reset()
+            pids.append(env.process.pid)
+            env.step(np.array([0.0, 1.0]))
+        # Two races per process: the third episode runs in a fresh TORCS.
+        assert pids[0] == pids[1] != pids[2] and env.restarts == 1
+    finally:
+        env.close()

@@ -54,6 +54,8 @@ class DiscreteTask:
         n_actions: size of the discrete action space.
         eval_exclude_keys: keys not kept in evaluation rollouts (large frames, say).
         eval_rename_keys: keys renamed in evaluation rollouts, after the exclusion.
+        eval_metadata: facts stored with evaluation rollouts, e.g. ``{"fps": 10}`` for clips
+            and ``{"state_key": "observation"}`` when the renderable state was renamed.
     """
 
     name: str
@@ -63,6 +65,7 @@ class DiscreteTask:
     n_actions: int
     eval_exclude_keys: tuple = ("collector",)
     eval_rename_keys: dict | None = None
+    eval_metadata: dict | None = None
 
 
 def resolve_device(device: str) -> str:
@@ -267,6 +270,7 @@ def run_discrete(
                 device=device,
                 exclude_keys=task.eval_exclude_keys,
                 rename_keys=task.eval_rename_keys,
+                metadata=task.eval_metadata,
                 progress=progress,
             )
         return {"agents": list(agents)}
@@ -316,6 +320,7 @@ def record(
     episodes: int | None = None,
     rename_keys: dict | None = None,
     exclude_keys: tuple = ("collector",),
+    metadata: dict | None = None,
     progress: bool = True,
 ) -> ExpertDataset:
     """Plays ``policy`` in ``num_envs`` games until the dataset at ``path`` holds ``frames``
@@ -336,7 +341,7 @@ def record(
         total=target, initial=done, desc=f"record {path.name}", unit=unit, disable=not progress
     )
     with ExpertDataset.writer(
-        path, source=source, env_id=task.env_id, policy_id=policy_id
+        path, source=source, env_id=task.env_id, policy_id=policy_id, metadata=metadata
     ) as writer:
         recorder = EpisodeRecorder(
             writer,

@@ -40,6 +40,7 @@ def apple_task(config) -> DiscreteTask:
         # render and judge an episode, at a fraction of the frames' size.
         eval_exclude_keys=("collector", "observation", ("next", "observation")),
         eval_rename_keys={"state": "observation", ("next", "state"): ("next", "observation")},
+        eval_metadata={"fps": game.ticks_per_second, "state_key": "observation"},
     )
 
 

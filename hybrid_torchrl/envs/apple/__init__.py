@@ -54,3 +54,14 @@ __all__ = [
     "reset_games",
     "step_games",
 ]
+
+
+def _register_clip_renderer() -> None:
+    # Blind-test clips are rendered from recorded state vectors (see evaluation.blindtest).
+    from hybrid_torchrl.envs.apple.gym_env import ENV_ID
+    from hybrid_torchrl.evaluation.blindtest.render import register_renderer
+
+    register_renderer(ENV_ID, render_frames)
+
+
+_register_clip_renderer()

@@ -10,13 +10,13 @@ threads: 1   # small networks: one thread is faster than two contending ones
 env:
   frame_size: 20
 dqn:
-  total_frames: 300000
+  total_frames: 160000
   lr: 1.0e-3
   batch_size: 128
   update_every: 8
   buffer_size: 100000
   learning_starts: 10000
-  eps_frames: 150000
+  eps_frames: 80000
   eps_end: 0.02
   target_update_interval: 500
   num_envs: 16

@@ -11,10 +11,11 @@ from hybrid_torchrl.data.dataset import DatasetView, ExpertDataset
 from hybrid_torchrl.data.meta import SCHEMA_VERSION, DatasetError, DatasetNotFoundError
 from hybrid_torchrl.data.recording import EpisodeRecorder, record_episodes, split_episodes
 from hybrid_torchrl.data.sampler import IndexSampler, IndexSamplerWithoutReplacement
-from hybrid_torchrl.data.writer import REQUIRED_KEYS, DatasetWriter
+from hybrid_torchrl.data.writer import REQUIRED_KEYS, ROLLOUT_KEYS, DatasetWriter
 
 __all__ = [
     "REQUIRED_KEYS",
+    "ROLLOUT_KEYS",
     "SCHEMA_VERSION",
     "DatasetError",
     "DatasetNotFoundError",

@@ -104,6 +104,7 @@ class ExpertDataset:
         policy_id: str | None = None,
         metadata: Mapping[str, Any] | None = None,
         verify: bool = True,
+        required_keys: Sequence[tuple[str, ...]] | None = None,
     ) -> DatasetWriter:
         """Returns a :class:`DatasetWriter` (a context manager with ``add_episode(td)``).
 
@@ -118,6 +119,7 @@ class ExpertDataset:
             policy_id=policy_id,
             metadata=metadata,
             verify=verify,
+            **({} if required_keys is None else {"required_keys": required_keys}),
         )
 
     def validate(self) -> None:

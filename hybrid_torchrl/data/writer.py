@@ -9,7 +9,7 @@ import os
 import re
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
@@ -51,6 +51,12 @@ REQUIRED_KEYS: tuple[tuple[str, ...], ...] = (
     ("next", "terminated"),
     ("next", "truncated"),
 )
+
+ROLLOUT_KEYS: tuple[tuple[str, ...], ...] = tuple(
+    key for key in REQUIRED_KEYS if key[-1] != "observation"
+)
+"""What an evaluation rollout must hold: observations may be left out (frames of thousands of
+episodes would not fit on disk; scores, actions and a compact state are what evaluation reads)."""
 """Transition keys every episode must hold: those a torchrl collector produces."""
 
 DONE_KEY = ("next", "done")
@@ -95,6 +101,8 @@ class DatasetWriter:
             a value that differs from the stored one is an error.
         verify: on append, check the checksums of the existing episodes first (sizes are always
             checked).
+        required_keys: keys every episode must hold; :data:`REQUIRED_KEYS` by default,
+            :data:`ROLLOUT_KEYS` for evaluation rollouts stored without observations.
 
     Raises:
         ValueError: bad ``source``/``env_id``/``metadata``, a non-dataset folder that is not empty,
@@ -130,8 +138,10 @@ class DatasetWriter:
         policy_id: str | None = None,
         metadata: Mapping[str, Any] | None = None,
         verify: bool = True,
+        required_keys: Sequence[tuple[str, ...]] = REQUIRED_KEYS,
     ) -> None:
         self.path = Path(path)
+        self.required_keys = tuple(tuple(key) for key in required_keys)
         check_source(source)
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id must be a non-empty string, got {env_id!r}")
@@ -422,7 +432,7 @@ class DatasetWriter:
                     f"leaf {key_name(key)} has no elements per step: {list(value.shape)}"
                 )
             leaves[key] = value
-        missing = [key_name(key) for key in REQUIRED_KEYS if key not in leaves]
+        missing = [key_name(key) for key in self.required_keys if key not in leaves]
         if missing:
             raise ValueError(f"episode lacks the transition keys {missing}")
         self._check_layout(leaves)

@@ -31,7 +31,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from hybrid_torchrl.data import EpisodeRecorder, ExpertDataset
+from hybrid_torchrl.data import ROLLOUT_KEYS, EpisodeRecorder, ExpertDataset
 from hybrid_torchrl.data.meta import write_json_atomic
 from hybrid_torchrl.trainers.config import DiscreteRunConfig, to_dict
 from hybrid_torchrl.trainers.dqn import greedy, load_teacher, train_dqn
@@ -53,9 +53,7 @@ class DiscreteTask:
         make_human_proxy: ``make_human_proxy(seed) -> policy`` writing ``"action"``.
         n_actions: size of the discrete action space.
         eval_exclude_keys: keys not kept in evaluation rollouts (large frames, say).
-        eval_rename_keys: keys renamed in evaluation rollouts, after the exclusion.
-        eval_metadata: facts stored with evaluation rollouts, e.g. ``{"fps": 10}`` for clips
-            and ``{"state_key": "observation"}`` when the renderable state was renamed.
+        eval_metadata: facts stored with evaluation rollouts, e.g. ``{"fps": 10}`` for clips.
     """
 
     name: str
@@ -64,7 +62,6 @@ class DiscreteTask:
     make_human_proxy: Callable[[int], Callable[[TensorDictBase], TensorDictBase]]
     n_actions: int
     eval_exclude_keys: tuple = ("collector",)
-    eval_rename_keys: dict | None = None
     eval_metadata: dict | None = None
 
 
@@ -269,7 +266,7 @@ def run_discrete(
                 num_envs=config.evaluation.num_envs,
                 device=device,
                 exclude_keys=task.eval_exclude_keys,
-                rename_keys=task.eval_rename_keys,
+                required_keys=ROLLOUT_KEYS,
                 metadata=task.eval_metadata,
                 progress=progress,
             )
@@ -321,6 +318,7 @@ def record(
     rename_keys: dict | None = None,
     exclude_keys: tuple = ("collector",),
     metadata: dict | None = None,
+    required_keys: tuple | None = None,
     progress: bool = True,
 ) -> ExpertDataset:
     """Plays ``policy`` in ``num_envs`` games until the dataset at ``path`` holds ``frames``
@@ -341,7 +339,12 @@ def record(
         total=target, initial=done, desc=f"record {path.name}", unit=unit, disable=not progress
     )
     with ExpertDataset.writer(
-        path, source=source, env_id=task.env_id, policy_id=policy_id, metadata=metadata
+        path,
+        source=source,
+        env_id=task.env_id,
+        policy_id=policy_id,
+        metadata=metadata,
+        required_keys=required_keys,
     ) as writer:
         recorder = EpisodeRecorder(
             writer,

@@ -36,11 +36,10 @@ def apple_task(config) -> DiscreteTask:
         make_env=make_env,
         make_human_proxy=lambda seed: AppleHumanProxy(game, seed=seed),
         n_actions=NUM_ACTIONS,
-        # Evaluation rollouts keep the compact state as their observation: it is enough to
-        # render and judge an episode, at a fraction of the frames' size.
+        # Evaluation rollouts keep the compact state, not the frames: it is enough to render
+        # and judge an episode, at a fraction of the size.
         eval_exclude_keys=("collector", "observation", ("next", "observation")),
-        eval_rename_keys={"state": "observation", ("next", "state"): ("next", "observation")},
-        eval_metadata={"fps": game.ticks_per_second, "state_key": "observation"},
+        eval_metadata={"fps": game.ticks_per_second},
     )
 
 

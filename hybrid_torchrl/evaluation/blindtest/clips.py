@@ -108,9 +108,8 @@ def _segment_frames(dataset: ExpertDataset, renderer_env: str, start: int, count
     keys = td.keys(include_nested=True)
     if "pixels" in keys:
         return to_rgb_frames(td["pixels"])
-    state_key = dataset.user_metadata.get("state_key", "state")
-    if state_key in keys:
-        return to_rgb_frames(get_renderer(renderer_env)(td[state_key].clone()))
+    if "state" in keys:
+        return to_rgb_frames(get_renderer(renderer_env)(td["state"].clone()))
     raise ValueError(
         f"dataset {dataset.path} has neither a 'pixels' nor a 'state' key to make frames from"
     )

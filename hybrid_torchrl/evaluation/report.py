@@ -1,8 +1,15 @@
 """The results table of a reproduction run: ``results.csv``, ``report.md`` and charts.
 
 Columns follow the paper's Tables V and VI (Max, Min, Average, Std of the score over the
-evaluation episodes) plus each agent's top-1 agreement with the held-out human(-proxy) test
-actions and two behaviour statistics against the human(-proxy) data.
+evaluation episodes) plus human-likeness: each agent's top-1 agreement with the held-out
+human(-proxy) test actions, two behaviour statistics against the human(-proxy) data, and
+``identified_as_human_pct``, the share of the agent's evaluation windows that a trained judge
+classifies as human(-proxy) play (:mod:`hybrid_torchrl.evaluation.run_judge`). ``report.md``
+states what the judge was trained on and its own held-out accuracy, and ``judge.json`` keeps
+its figures.
+
+The functions that compute one agent's row are shared with the alpha sweep
+(:mod:`hybrid_torchrl.evaluation.sweep`), so both tables measure the same things the same way.
 """
 
 from __future__ import annotations
@@ -11,17 +18,33 @@ import csv
 import json
 import platform
 import statistics
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 
 from hybrid_torchrl.data import ExpertDataset
+from hybrid_torchrl.data.meta import write_json_atomic
 from hybrid_torchrl.evaluation.metrics import (
     action_change_rate,
     action_histogram_jsd,
     top1_agreement,
 )
+from hybrid_torchrl.evaluation.run_judge import RunJudge, judge_unavailable_reason
+
+__all__ = [
+    "COLUMNS",
+    "agent_row",
+    "fit_run_judge",
+    "human_test_split",
+    "load_predictors",
+    "observation_shape",
+    "score_row",
+    "write_report",
+    "write_results_csv",
+]
 
 COLUMNS = (
     "agent",
@@ -33,7 +56,10 @@ COLUMNS = (
     "human_agreement",
     "action_jsd_to_human",
     "action_change_rate",
+    "identified_as_human_pct",
 )
+
+Predictor = Callable[[TensorDictBase], TensorDictBase]
 
 
 def score_row(agent: str, scores: list[float]) -> dict[str, Any]:
@@ -50,63 +76,166 @@ def score_row(agent: str, scores: list[float]) -> dict[str, Any]:
     }
 
 
-def write_results_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(rows[0].keys()))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: _fmt(v) for k, v in row.items()})
+def human_test_split(human: ExpertDataset, config: Any) -> TensorDictBase:
+    """The human(-proxy) test transitions, the same split the students were tested on.
+
+    Args:
+        human: the run's human(-proxy) dataset.
+        config: the run's ``DiscreteRunConfig`` (its ``student`` sizes and ``seed``).
+    """
+    _, test = human.split(
+        test_size=config.student.test_size, train_size=config.student.train_size, seed=config.seed
+    )
+    return test[:]
 
 
-def write_report(run_path: Path, *, task, config, human_label: str, human_path: Path) -> dict:
-    """Builds the table from the run folder's rollouts and writes every report file."""
+def observation_shape(task: Any, config: Any) -> tuple[int, ...]:
+    """The per-env shape of the task's ``"observation"`` (what the students see)."""
+    env = task.make_env(1, config.seed, "cpu")
+    try:
+        return tuple(env.observation_spec["observation"].shape[env.batch_dims :])
+    finally:
+        env.close()
+
+
+def load_predictors(run_path: Path, task: Any, config: Any) -> dict[str, Predictor]:
+    """The run's trained agents on CPU, dropout off: ``dqn``, ``il`` and ``hybrid``."""
     from hybrid_torchrl.trainers.dqn import load_teacher
     from hybrid_torchrl.trainers.student import load_student
 
-    run_path = Path(run_path)
-    human = ExpertDataset.open(human_path)
-    _, human_test = human.split(
-        test_size=config.student.test_size, train_size=config.student.train_size, seed=config.seed
-    )
-    human_test = human_test[:]
-    human_actions = human_test["action"].reshape(-1)
-
     env = task.make_env(1, config.seed, "cpu")
     obs_shape = env.observation_spec["observation"].shape[env.batch_dims :]
-    predictors = {"dqn": load_teacher(env, config.dqn, run_path / "teacher")}
+    predictors: dict[str, Predictor] = {"dqn": load_teacher(env, config.dqn, run_path / "teacher")}
     for name, alpha in (("il", 0.0), ("hybrid", config.student.alpha)):
         student_config = type(config.student)(**{**vars(config.student), "alpha": alpha})
         predictors[name] = load_student(
             obs_shape, task.n_actions, student_config, run_path / "students" / name
         )
     env.close()
+    return predictors
+
+
+def fit_run_judge(
+    human_path: Path, machine_path: Path, *, n_actions: int, human_label: str, seed: int
+) -> tuple[RunJudge | None, str | None]:
+    """The run's judge, or ``(None, reason)`` when its data is too short to train one.
+
+    Every other problem (missing keys, bad actions) raises: only a too-short recording leaves
+    the column empty, and the report then says why.
+    """
+    reason = judge_unavailable_reason(human_path, machine_path)
+    if reason is not None:
+        return None, reason
+    judge = RunJudge.fit(
+        human_path, machine_path, n_actions=n_actions, human_label=human_label, seed=seed
+    )
+    return judge, None
+
+
+def agent_row(
+    agent: str,
+    rollouts: ExpertDataset,
+    *,
+    n_actions: int,
+    human_test: TensorDictBase,
+    predictor: Predictor | None = None,
+    judge: RunJudge | None = None,
+) -> dict[str, Any]:
+    """One row of the table: score statistics and human-likeness of one agent.
+
+    Args:
+        agent: the row's name.
+        rollouts: the agent's evaluation episodes.
+        n_actions: size of the discrete action space.
+        human_test: the human(-proxy) test transitions (:func:`human_test_split`).
+        predictor: the agent as a module writing ``"logits"`` or ``"action"``, for its top-1
+            agreement with the human test actions on the human's states; ``None`` (the human
+            itself) leaves ``human_agreement`` empty.
+        judge: the run's judge; ``None`` leaves ``identified_as_human_pct`` empty.
+    """
+    row = score_row(agent, rollouts.episode_returns)
+    human_actions = human_test["action"].reshape(-1)
+    actions = rollouts.td["action"].reshape(-1)
+    done = rollouts.td["next", "done"].reshape(-1)
+    if predictor is not None:
+        with torch.no_grad():
+            out = predictor(human_test.clone())
+        predicted = out["logits"] if "logits" in out.keys() else out["action"]
+        row["human_agreement"] = top1_agreement(predicted, human_actions)
+    else:
+        row["human_agreement"] = None  # the human(-proxy) itself: nothing to compare with
+    row["action_jsd_to_human"] = action_histogram_jsd(actions, human_actions, n_actions)
+    row["action_change_rate"] = action_change_rate(actions, done=done)
+    row["identified_as_human_pct"] = (
+        judge.identified_as_human_pct(rollouts) if judge is not None else None
+    )
+    return row
+
+
+def write_results_csv(
+    path: Path, rows: list[dict[str, Any]], columns: Sequence[str] | None = None
+) -> None:
+    """Writes ``rows`` as CSV (empty cell for ``None``), columns in ``columns`` order."""
+    with path.open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(columns or rows[0].keys()))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _fmt(v) for k, v in row.items()})
+
+
+def write_report(run_path: Path, *, task, config, human_label: str, human_path: Path) -> dict:
+    """Builds the table from the run folder's rollouts and writes every report file.
+
+    Writes ``results.csv``, ``report.md``, ``judge.json`` (the judge's settings and held-out
+    figures, or why there is none) and the charts.
+    """
+    run_path = Path(run_path)
+    human = ExpertDataset.open(human_path)
+    human_test = human_test_split(human, config)
+    predictors = load_predictors(run_path, task, config)
+    judge, no_judge = fit_run_judge(
+        Path(human_path),
+        run_path / "data" / "rl_expert",
+        n_actions=task.n_actions,
+        human_label=human_label,
+        seed=config.seed,
+    )
 
     rows = []
     for agent in (human_label, "dqn", "il", "hybrid"):
         rollouts = human if agent == "human" else ExpertDataset.open(run_path / "rollouts" / agent)
-        row = score_row(agent, rollouts.episode_returns)
-        actions = rollouts.td["action"].reshape(-1)
-        done = rollouts.td["next", "done"].reshape(-1)
-        if agent in predictors:
-            with torch.no_grad():
-                out = predictors[agent](human_test.clone())
-            predicted = out["logits"] if "logits" in out.keys() else out["action"]
-            row["human_agreement"] = top1_agreement(predicted, human_actions)
-        else:
-            row["human_agreement"] = None  # the human(-proxy) itself: nothing to compare with
-        row["action_jsd_to_human"] = action_histogram_jsd(actions, human_actions, task.n_actions)
-        row["action_change_rate"] = action_change_rate(actions, done=done)
-        rows.append(row)
+        rows.append(
+            agent_row(
+                agent,
+                rollouts,
+                n_actions=task.n_actions,
+                human_test=human_test,
+                predictor=predictors.get(agent),
+                judge=judge,
+            )
+        )
 
-    write_results_csv(run_path / "results.csv", rows)
+    write_results_csv(run_path / "results.csv", rows, COLUMNS)
+    write_json_atomic(
+        run_path / "judge.json", judge.to_dict() if judge is not None else {"unavailable": no_judge}
+    )
     charts = _charts(run_path, rows)
     (run_path / "report.md").write_text(
-        _markdown(run_path, task, config, rows, human_label, charts)
+        _markdown(run_path, task, config, rows, human_label, charts, judge, no_judge)
     )
     return {"rows": len(rows)}
 
 
-def _markdown(run_path: Path, task, config, rows, human_label: str, charts: list[str]) -> str:
+def _markdown(
+    run_path: Path,
+    task,
+    config,
+    rows,
+    human_label: str,
+    charts: list[str],
+    judge: RunJudge | None,
+    no_judge: str | None,
+) -> str:
     stages = (
         json.loads((run_path / "stages.json").read_text())
         if (run_path / "stages.json").exists()
@@ -134,6 +263,7 @@ def _markdown(run_path: Path, task, config, rows, human_label: str, charts: list
         "Human agreement (top-1)",
         "Action JSD to human",
         "Action change rate",
+        "Identified as human (%)",
     ]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
@@ -145,7 +275,14 @@ def _markdown(run_path: Path, task, config, rows, human_label: str, charts: list
         f"Profile `{config.profile}`, seed {config.seed}, {config.evaluation.episodes} "
         "evaluation episodes per agent.",
         "",
+        "## Human-likeness judge",
+        "",
     ]
+    if judge is not None:
+        lines += judge.describe()
+    else:
+        lines.append(f"No judge was trained, so `identified_as_human_pct` is empty: {no_judge}.")
+    lines.append("")
     lines += [
         "## Settings",
         "",

@@ -43,7 +43,39 @@ def apple_task(config) -> DiscreteTask:
     )
 
 
-TASKS = {"apple": apple_task}
+def gopher_task(config) -> DiscreteTask:
+    from hybrid_torchrl.envs.atari import GOPHER_ACTIONS, GOPHER_ENV_ID, make_gopher_env
+    from hybrid_torchrl.envs.atari.proxy import GopherHumanProxy
+
+    if config.env.frame_size != 84:
+        raise ValueError(
+            f"env.frame_size must be 84 for Gopher (ale-py's resize), got {config.env.frame_size}"
+        )
+    options = dict(config.env.game)
+
+    def make_env(num_envs: int, seed: int, device: str):
+        try:
+            return make_gopher_env(
+                num_envs, frame_stack=config.env.frame_stack, device=device, seed=seed, **options
+            )
+        except TypeError as error:
+            raise ValueError(f"env.game: {error}") from error
+
+    return DiscreteTask(
+        name="gopher",
+        env_id=GOPHER_ENV_ID,
+        make_env=make_env,
+        make_human_proxy=lambda seed: GopherHumanProxy(seed=seed),
+        n_actions=len(GOPHER_ACTIONS),
+        # Hundreds of full-length episodes of 4x84x84 frames would not fit on disk: evaluation
+        # keeps scores and actions only.
+        eval_exclude_keys=("collector", "observation", ("next", "observation")),
+        # 60 Hz emulator frames / frame skip 4
+        eval_metadata={"fps": 15},
+    )
+
+
+TASKS = {"apple": apple_task, "gopher": gopher_task}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -1,0 +1,53 @@
+# Atari 2600 Gopher (paper IV-B, Table I's Gopher column) through ale-py's vector env.
+# Any value can be overridden on the command line: hybrid-torchrl reproduce gopher dqn.lr=3e-4
+env:
+  name: gopher
+  frame_size: 84          # ale-py resizes to 84x84 grayscale (fixed by the env)
+  frame_stack: 4
+  game:                   # make_gopher_env options
+    noop_max: 30
+    sticky_actions: 0.0
+    max_episode_steps: 27000
+seed: 0
+device: auto
+threads: 0
+needs_gpu: false
+logger:
+  backend: csv
+data:
+  human_frames: 55000     # paper: 55,000 frames per expert
+  rl_expert_frames: 55000
+  record_envs: 8
+dqn:
+  total_frames: 10010000
+  lr: 1.0e-4
+  batch_size: 32
+  update_every: 4
+  buffer_size: 1000000
+  learning_starts: 10000
+  gamma: 0.99
+  eps_start: 1.0
+  eps_end: 0.01
+  eps_frames: 10000000
+  target_update_interval: 10000
+  num_envs: 8
+  frames_per_batch: 256
+  hidden: [512]
+  obs_key: observation
+  loss_function: l2
+  checkpoint_every: 100000
+student:
+  alpha: 0.8              # paper IV-B
+  temperature: 0.1
+  lr: 1.0e-4
+  dropout: 0.5
+  batch_size: 32
+  epochs: 20
+  train_size: 50000
+  test_size: 5000
+  hidden: [512]
+  obs_key: observation
+evaluation:
+  episodes: 400
+  num_envs: 16
+  clip_episodes: 2

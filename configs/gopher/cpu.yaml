@@ -1,0 +1,31 @@
+# Trains here on 2 CPU cores. What differs from the paper, and why:
+# - the DQN teacher trains for 250k agent steps instead of 10M frames (one update per 8 steps,
+#   batch 64; epsilon anneals over 100k steps): enough to play clearly above random, far from
+#   the paper's teacher. The learner, not the env, sets the pace here (about 100 updates/s);
+# - students keep the paper's 50,000 / 5,000 split but train 3 epochs;
+# - evaluation plays 100 episodes per agent, each cut at 4,500 steps (5 minutes of play).
+defaults:
+  - base
+  - _self_
+threads: 2
+env:
+  game:
+    max_episode_steps: 4500
+dqn:
+  total_frames: 250000
+  lr: 2.5e-4
+  batch_size: 64
+  update_every: 8
+  buffer_size: 100000
+  learning_starts: 10000
+  eps_end: 0.05
+  eps_frames: 100000
+  target_update_interval: 1000
+  num_envs: 8
+  frames_per_batch: 512
+  checkpoint_every: 25000
+student:
+  epochs: 3
+  lr: 2.5e-4
+evaluation:
+  episodes: 100

@@ -1,0 +1,31 @@
+# The whole Gopher chain at toy size, for tests: not for results.
+defaults:
+  - cpu
+  - _self_
+threads: 1
+env:
+  game:
+    max_episode_steps: 300
+data:
+  human_frames: 1200
+  rl_expert_frames: 1200
+  record_envs: 4
+dqn:
+  total_frames: 2048
+  learning_starts: 512
+  eps_frames: 1024
+  buffer_size: 4096
+  batch_size: 32
+  num_envs: 4
+  frames_per_batch: 256
+  hidden: [64]
+  checkpoint_every: 1024
+student:
+  epochs: 1
+  train_size: 1000
+  test_size: 200
+  hidden: [64]
+evaluation:
+  episodes: 8
+  num_envs: 4
+  clip_episodes: 1

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from torchrl.envs.utils import check_env_specs
 
 from hybrid_torchrl.envs.torcs import (
     ENV_ID,
@@ -294,6 +295,7 @@ def test_port_in_use_is_refused(installation):
 def test_torchrl_env_rollout_with_the_human_proxy(installation):
     env = make_torcs_env(max_episode_seconds=2.0)
     try:
+        check_env_specs(env)
         td = env.rollout(500, TorcsHumanProxy(), break_when_any_done=True)
         assert td["observation"].shape[-1] == 65 and td["action"].shape[-1] == 2
         assert td["is_init"][0].item() and not td["is_init"][1:].any()

@@ -17,13 +17,13 @@ from hybrid_torchrl.envs.torcs.env import (
     OBSERVATION_DIM,
     TERMINATION_REASONS,
     TorcsEnv,
-    make_torcs_env,
     paper_features,
     register_torcs_env,
 )
 from hybrid_torchrl.envs.torcs.paths import TorcsNotInstalledError, find_torcs, require_torcs
 from hybrid_torchrl.envs.torcs.process import TorcsBridgeError
 from hybrid_torchrl.envs.torcs.race import DEFAULT_CAR, DEFAULT_TRACK, RaceSpec
+from hybrid_torchrl.envs.torcs.torchrl_env import TorcsTorchRLEnv, make_torcs_env
 
 register_torcs_env()
 
@@ -42,6 +42,7 @@ __all__ = [
     "TorcsBridgeError",
     "TorcsEnv",
     "TorcsHumanProxy",
+    "TorcsTorchRLEnv",
     "TorcsNotInstalledError",
     "find_torcs",
     "make_torcs_env",

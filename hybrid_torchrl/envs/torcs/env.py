@@ -284,10 +284,16 @@ class TorcsEnv(gym.Env):
         if self._episode_over or self._last is None:
             raise RuntimeError("step() called on a finished episode: call reset() first")
         action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
+        if action.shape != (2,):
+            raise ValueError(
+                f"action must be 2 numbers [steer, throttle], got shape {action.shape}"
+            )
+        steer, throttle = float(action[0]), float(action[1])
+        if not (math.isfinite(steer) and math.isfinite(throttle)):
             raise ValueError(f"action must be 2 finite numbers [steer, throttle], got {action!r}")
-        steer, throttle = np.clip(action, -1.0, 1.0)
-        accel, brake = max(float(throttle), 0.0), max(-float(throttle), 0.0)
+        steer = min(max(steer, -1.0), 1.0)
+        throttle = min(max(throttle, -1.0), 1.0)
+        accel, brake = max(throttle, 0.0), max(-throttle, 0.0)
         reward, code = 0.0, 0
         obs = self._last
         try:
@@ -505,29 +511,3 @@ def register_torcs_env() -> None:
     """Registers ``HybridTorchRL/Torcs-v0`` with gymnasium (once)."""
     if ENV_ID not in gym.registry:
         gym.register(id=ENV_ID, entry_point="hybrid_torchrl.envs.torcs.env:TorcsEnv")
-
-
-def make_torcs_env(*, device: str = "cpu", **kwargs: Any):
-    """A torchrl env around :class:`TorcsEnv`, with ``is_init`` and the numeric info keys.
-
-    Args:
-        device: torchrl device of the tensordicts.
-        **kwargs: :class:`TorcsEnv` arguments.
-
-    Returns:
-        ``TransformedEnv(GymWrapper(TorcsEnv(**kwargs)), InitTracker())``; every step's
-        tensordict holds :data:`INFO_KEYS` as float64 scalars.
-
-    Examples:
-        >>> env = make_torcs_env(track="g-track-1")  # doctest: +SKIP
-        >>> td = env.rollout(100)                     # doctest: +SKIP
-    """
-    import torch
-    from torchrl.data import Unbounded
-    from torchrl.envs import GymWrapper, InitTracker, TransformedEnv
-    from torchrl.envs.gym_like import default_info_dict_reader
-
-    base = GymWrapper(TorcsEnv(**kwargs), device=device)
-    spec = {key: Unbounded(shape=(), dtype=torch.float64, device=device) for key in INFO_KEYS}
-    base.set_info_dict_reader(default_info_dict_reader(list(INFO_KEYS), spec=spec))
-    return TransformedEnv(base, InitTracker())

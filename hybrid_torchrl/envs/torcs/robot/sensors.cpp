@@ -3,6 +3,8 @@
 
 #include <math.h>
 
+#include <algorithm>
+
 #include <robottools.h>
 
 namespace scr {
@@ -11,6 +13,7 @@ namespace {
 
 const double kMaxPieceAngle = 2.0 * M_PI / 180.0;  // chord error < 0.02 % of the radius
 const double kMaxPieceLength = 5.0;
+const double kMaxStraightPiece = 25.0;
 
 // Points of one border of a curve at angle offset t in [0, arc] from the segment start.
 void curve_point(const tTrackSeg *seg, double radius, double t, double *x, double *y) {
@@ -25,16 +28,6 @@ void curve_point(const tTrackSeg *seg, double radius, double t, double *x, doubl
     }
 }
 
-// Distance between two positions along a closed track of the given length.
-double circular_gap(double a, double b, double length) {
-    double d = fabs(a - b);
-    if (length > 0.0) {
-        d = fmod(d, length);
-        if (d > length - d) d = length - d;
-    }
-    return d;
-}
-
 }  // namespace
 
 void TrackSensors::init(tTrack *track) {
@@ -45,12 +38,25 @@ void TrackSensors::init(tTrack *track) {
     for (int i = 0; i < track->nseg; ++i, seg = seg->next) {
         double s_start = seg->lgfromstart;
         if (seg->type == TR_STR) {
-            BorderPiece left = {seg->vertex[TR_SL].x, seg->vertex[TR_SL].y, seg->vertex[TR_EL].x,
-                                seg->vertex[TR_EL].y, s_start, s_start + seg->length};
-            BorderPiece right = {seg->vertex[TR_SR].x, seg->vertex[TR_SR].y, seg->vertex[TR_ER].x,
-                                 seg->vertex[TR_ER].y, s_start, s_start + seg->length};
-            pieces_.push_back(left);
-            pieces_.push_back(right);
+            // Short pieces keep the search window in cast() tight.
+            int n = (int)ceil(seg->length / kMaxStraightPiece);
+            if (n < 1) n = 1;
+            for (int k = 0; k < n; ++k) {
+                double a = (double)k / n, b = (double)(k + 1) / n;
+                const t3Dd *v = seg->vertex;
+                BorderPiece left = {v[TR_SL].x + a * (v[TR_EL].x - v[TR_SL].x),
+                                    v[TR_SL].y + a * (v[TR_EL].y - v[TR_SL].y),
+                                    v[TR_SL].x + b * (v[TR_EL].x - v[TR_SL].x),
+                                    v[TR_SL].y + b * (v[TR_EL].y - v[TR_SL].y),
+                                    s_start + a * seg->length, s_start + b * seg->length};
+                BorderPiece right = {v[TR_SR].x + a * (v[TR_ER].x - v[TR_SR].x),
+                                     v[TR_SR].y + a * (v[TR_ER].y - v[TR_SR].y),
+                                     v[TR_SR].x + b * (v[TR_ER].x - v[TR_SR].x),
+                                     v[TR_SR].y + b * (v[TR_ER].y - v[TR_SR].y),
+                                     s_start + a * seg->length, s_start + b * seg->length};
+                pieces_.push_back(left);
+                pieces_.push_back(right);
+            }
             continue;
         }
         double radii[2] = {seg->radiusl, seg->radiusr};
@@ -74,9 +80,27 @@ void TrackSensors::init(tTrack *track) {
             }
         }
     }
+    std::sort(pieces_.begin(), pieces_.end(),
+              [](const BorderPiece &a, const BorderPiece &b) { return a.s0 < b.s0; });
+    starts_.resize(pieces_.size());
+    longest_ = 0.0;
+    for (size_t i = 0; i < pieces_.size(); ++i) {
+        starts_[i] = pieces_[i].s0;
+        if (pieces_[i].s1 - pieces_[i].s0 > longest_) longest_ = pieces_[i].s1 - pieces_[i].s0;
+    }
     // A ray of kTrackRange metres inside the track moves at most a few times that far along the
     // centre line (inner side of a hairpin); the window must not reach a bridge above the car.
     window_ = 3.0 * kTrackRange;
+}
+
+// Calls visit(piece) for the pieces overlapping [lo, hi] along the track, lo <= hi.
+template <typename Visit>
+void TrackSensors::for_range(double lo, double hi, Visit visit) const {
+    // A piece overlapping lo starts at most longest_ before it.
+    size_t i = std::lower_bound(starts_.begin(), starts_.end(), lo - longest_) - starts_.begin();
+    for (; i < pieces_.size() && pieces_[i].s0 <= hi; ++i) {
+        if (pieces_[i].s1 >= lo) visit(pieces_[i]);
+    }
 }
 
 void TrackSensors::cast(double x, double y, double s, const double *headings, int n,
@@ -89,23 +113,20 @@ void TrackSensors::cast(double x, double y, double s, const double *headings, in
         dy[i] = sin(headings[i]);
         out[i] = kTrackRange;
     }
-    bool whole_track = length_ < 2.0 * window_;
-    for (const BorderPiece &p : pieces_) {
-        if (!whole_track) {
-            double mid = 0.5 * (p.s0 + p.s1);
-            if (circular_gap(mid, s, length_) > window_ + 0.5 * (p.s1 - p.s0)) continue;
-        }
+    auto test = [&](const BorderPiece &p) {
         double ax = p.x0 - x, ay = p.y0 - y;
         double ex = p.x1 - p.x0, ey = p.y1 - p.y0;
-        // Closest point of the piece to the car: skip pieces out of range altogether.
+        // Closest point of the piece to the car: no ray can hit the piece nearer than that.
         double ee = ex * ex + ey * ey;
         double u0 = ee > 0.0 ? -(ax * ex + ay * ey) / ee : 0.0;
         if (u0 < 0.0) u0 = 0.0;
         if (u0 > 1.0) u0 = 1.0;
         double cx = ax + u0 * ex, cy = ay + u0 * ey;
-        if (cx * cx + cy * cy > kTrackRange * kTrackRange) continue;
+        double closest2 = cx * cx + cy * cy;
+        if (closest2 > kTrackRange * kTrackRange) return;
         double a_cross_e = ax * ey - ay * ex;
         for (int i = 0; i < n; ++i) {
+            if (closest2 >= out[i] * out[i]) continue;
             double denom = dx[i] * ey - dy[i] * ex;
             if (fabs(denom) < 1e-12) continue;
             double t = a_cross_e / denom;
@@ -114,6 +135,23 @@ void TrackSensors::cast(double x, double y, double s, const double *headings, in
             if (u < 0.0 || u > 1.0) continue;
             out[i] = t;
         }
+    };
+    if (length_ < 2.0 * window_ + 1.0) {
+        for (const BorderPiece &p : pieces_) test(p);
+        return;
+    }
+    double pos = fmod(s, length_);
+    if (pos < 0) pos += length_;
+    double lo = pos - window_, hi = pos + window_;
+    // The window may wrap around the start line.
+    if (lo < 0) {
+        for_range(lo + length_, length_, test);
+        for_range(0.0, hi, test);
+    } else if (hi > length_) {
+        for_range(lo, length_, test);
+        for_range(0.0, hi - length_, test);
+    } else {
+        for_range(lo, hi, test);
     }
 }
 

@@ -39,7 +39,12 @@ class TrackSensors {
     double track_length() const { return length_; }
 
   private:
+    template <typename Visit>
+    void for_range(double lo, double hi, Visit visit) const;
+
     std::vector<BorderPiece> pieces_;  // sorted by s0
+    std::vector<double> starts_;       // pieces_[i].s0, for binary search
+    double longest_ = 0.0;             // longest piece along the track [m]
     double length_ = 0.0;
     double window_ = 600.0;
 };

@@ -16,6 +16,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from hybrid_torchrl.trainers.dqn import DQNConfig
+from hybrid_torchrl.trainers.stages import to_dict  # noqa: F401  (re-exported for callers)
 from hybrid_torchrl.trainers.student import StudentConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
@@ -126,7 +127,3 @@ def load_config(env: str, profile: str, overrides: list[str] | None = None) -> D
         raise ValueError(
             f"invalid {env}/{profile} config: {error.msg if hasattr(error, 'msg') else error}"
         ) from error
-
-
-def to_dict(config: DiscreteRunConfig) -> dict[str, Any]:
-    return OmegaConf.to_container(OmegaConf.structured(config), resolve=True)

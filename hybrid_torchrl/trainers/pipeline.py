@@ -1,9 +1,6 @@
 """The discrete-action reproduction chain, shared by the Apple game and Gopher.
 
-One run folder holds every stage's output. Stages run in order and each one is marked done in
-``stages.json`` only once its outputs are on disk, so re-running the same command skips finished
-stages, and a killed run resumes inside the stage it was in (datasets keep their finished
-episodes, trainers resume from their checkpoints)::
+One run folder holds every stage's output; stages resume as :mod:`.stages` describes::
 
     RUN/
       config.yaml  stages.json  report.md  results.csv  *.png
@@ -15,27 +12,28 @@ episodes, trainers resume from their checkpoints)::
 
 from __future__ import annotations
 
-import json
 import shutil
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
-from typing import Any
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
-from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
-from tqdm.auto import tqdm
 
-from hybrid_torchrl.data import ROLLOUT_KEYS, EpisodeRecorder, ExpertDataset
-from hybrid_torchrl.data.meta import write_json_atomic
-from hybrid_torchrl.trainers.config import DiscreteRunConfig, to_dict
+from hybrid_torchrl.data import ROLLOUT_KEYS, ExpertDataset
+from hybrid_torchrl.trainers.config import DiscreteRunConfig
 from hybrid_torchrl.trainers.dqn import greedy, load_teacher, train_dqn
 from hybrid_torchrl.trainers.logging import make_logger
+from hybrid_torchrl.trainers.stages import (
+    RunFolder,
+    check_run_config,
+    record,
+    resolve_device,
+    to_dict,
+)
 from hybrid_torchrl.trainers.student import load_student, train_student
 
 STAGES = ("human", "teacher", "rl_expert", "il", "hybrid", "evaluate", "report")
@@ -65,47 +63,6 @@ class DiscreteTask:
     eval_metadata: dict | None = None
 
 
-def resolve_device(device: str) -> str:
-    """``"auto"`` is CUDA when there is one, else CPU; asking for CUDA without one is an error."""
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device=cuda was asked for but torch sees no CUDA device")
-    return device
-
-
-class RunFolder:
-    """A run folder and its ``stages.json`` ledger of finished stages."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self.path.mkdir(parents=True, exist_ok=True)
-        self.ledger = self.path / "stages.json"
-
-    def finished(self) -> dict[str, Any]:
-        if not self.ledger.exists():
-            return {}
-        return json.loads(self.ledger.read_text())
-
-    def mark(self, stage: str, **facts: Any) -> None:
-        done = self.finished()
-        done[stage] = {"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **facts}
-        write_json_atomic(self.ledger, done)
-
-
-def check_run_config(run: RunFolder, config: DiscreteRunConfig) -> None:
-    """Writes ``config.yaml`` on the first run; later runs must use the same config."""
-    file = run.path / "config.yaml"
-    text = OmegaConf.to_yaml(OmegaConf.create(to_dict(config)))
-    if not file.exists():
-        file.write_text(text)
-    elif file.read_text() != text:
-        raise ValueError(
-            f"{run.path} was started with another config ({file}); use a new --run-dir, or the "
-            "same profile and overrides to resume it"
-        )
-
-
 def run_discrete(
     task: DiscreteTask,
     config: DiscreteRunConfig,
@@ -132,18 +89,7 @@ def run_discrete(
     )
     seed = config.seed
     human_label = "human" if human_dataset is not None else "human_proxy"
-    timings: dict[str, float] = {}
-
-    def stage(name: str, work: Callable[[], dict | None]) -> None:
-        if name in run.finished():
-            print(f"[{task.name}] {name}: already finished, skipped")
-            return
-        print(f"[{task.name}] {name} ...", flush=True)
-        started = time.monotonic()
-        facts = work()
-        facts = facts if isinstance(facts, dict) else {}
-        timings[name] = time.monotonic() - started
-        run.mark(name, seconds=round(timings[name], 2), **facts)
+    stage = partial(run.stage, label=task.name)
 
     human_path = run.path / "data" / human_label
     rl_path = run.path / "data" / "rl_expert"
@@ -162,7 +108,8 @@ def run_discrete(
             shutil.copytree(source.path, human_path)
             return {"source": "human", "copied_from": str(human_dataset)}
         record(
-            task,
+            task.make_env,
+            task.env_id,
             task.make_human_proxy(seed),
             human_path,
             frames=config.data.human_frames,
@@ -200,7 +147,8 @@ def run_discrete(
     stage(
         "rl_expert",
         lambda: record(
-            task,
+            task.make_env,
+            task.env_id,
             greedy(teacher),
             rl_path,
             frames=config.data.rl_expert_frames,
@@ -256,7 +204,8 @@ def run_discrete(
             if path.exists():
                 shutil.rmtree(path)
             record(
-                task,
+                task.make_env,
+                task.env_id,
                 policy,
                 path,
                 episodes=config.evaluation.episodes,
@@ -301,65 +250,3 @@ def greedy_student(student: TensorDictModule) -> Callable[[TensorDictBase], Tens
         return tensordict
 
     return policy
-
-
-def record(
-    task: DiscreteTask,
-    policy: Callable,
-    path: Path,
-    *,
-    source: str,
-    policy_id: str,
-    seed: int,
-    num_envs: int,
-    device: str,
-    frames: int | None = None,
-    episodes: int | None = None,
-    rename_keys: dict | None = None,
-    exclude_keys: tuple = ("collector",),
-    metadata: dict | None = None,
-    required_keys: tuple | None = None,
-    progress: bool = True,
-) -> ExpertDataset:
-    """Plays ``policy`` in ``num_envs`` games until the dataset at ``path`` holds ``frames``
-    transitions (or ``episodes`` episodes), appending to what an interrupted run left there."""
-    done_frames, done_episodes = 0, 0
-    if (path / "meta.json").exists():
-        existing = ExpertDataset.open(path)
-        done_frames, done_episodes = len(existing), existing.num_episodes
-    target, done = (frames, done_frames) if episodes is None else (episodes, done_episodes)
-    if done >= target:
-        return ExpertDataset.open(path)
-    env = task.make_env(num_envs, seed + done_episodes, device)
-    collector = Collector(
-        env, policy, frames_per_batch=num_envs * 64, total_frames=-1, device=device
-    )
-    unit = "frame" if episodes is None else "episode"
-    bar = tqdm(
-        total=target, initial=done, desc=f"record {path.name}", unit=unit, disable=not progress
-    )
-    with ExpertDataset.writer(
-        path,
-        source=source,
-        env_id=task.env_id,
-        policy_id=policy_id,
-        metadata=metadata,
-        required_keys=required_keys,
-    ) as writer:
-        recorder = EpisodeRecorder(
-            writer,
-            exclude_keys=exclude_keys,
-            rename_keys=rename_keys,
-            max_episodes=None if episodes is None else episodes - done_episodes,
-        )
-        for batch in collector:
-            recorder.extend(batch)
-            now = done + (
-                recorder.transitions_written if episodes is None else recorder.episodes_written
-            )
-            bar.update(now - bar.n)
-            if now >= target:
-                break
-    bar.close()
-    collector.shutdown()
-    return ExpertDataset.open(path)

@@ -1,0 +1,145 @@
+"""What every reproduction chain shares: the run folder and its ledger of finished stages,
+device choice, and recording a policy's episodes into a dataset.
+
+A stage is marked done in ``stages.json`` only once its outputs are on disk, so re-running the
+same command skips finished stages, and a killed run resumes inside the stage it was in
+(datasets keep their finished episodes, trainers resume from their checkpoints).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+from tqdm.auto import tqdm
+
+from hybrid_torchrl.data import EpisodeRecorder, ExpertDataset
+from hybrid_torchrl.data.meta import write_json_atomic
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A config dataclass as plain containers."""
+    return OmegaConf.to_container(OmegaConf.structured(config), resolve=True)
+
+
+def resolve_device(device: str) -> str:
+    """``"auto"`` is CUDA when there is one, else CPU; asking for CUDA without one is an error."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device=cuda was asked for but torch sees no CUDA device")
+    return device
+
+
+class RunFolder:
+    """A run folder and its ``stages.json`` ledger of finished stages."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.ledger = self.path / "stages.json"
+
+    def finished(self) -> dict[str, Any]:
+        if not self.ledger.exists():
+            return {}
+        return json.loads(self.ledger.read_text())
+
+    def mark(self, stage: str, **facts: Any) -> None:
+        done = self.finished()
+        done[stage] = {"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **facts}
+        write_json_atomic(self.ledger, done)
+
+    def stage(self, name: str, work: Callable[[], Any], *, label: str = "run") -> None:
+        """Runs ``work`` unless ``name`` is already finished, then marks it with its duration
+        and the facts ``work`` returns (when it returns a dict)."""
+        if name in self.finished():
+            print(f"[{label}] {name}: already finished, skipped")
+            return
+        print(f"[{label}] {name} ...", flush=True)
+        started = time.monotonic()
+        facts = work()
+        facts = facts if isinstance(facts, dict) else {}
+        self.mark(name, seconds=round(time.monotonic() - started, 2), **facts)
+
+
+def check_run_config(run: RunFolder, config: Any) -> None:
+    """Writes ``config.yaml`` on the first run; later runs must use the same config."""
+    file = run.path / "config.yaml"
+    text = OmegaConf.to_yaml(OmegaConf.create(to_dict(config)))
+    if not file.exists():
+        file.write_text(text)
+    elif file.read_text() != text:
+        raise ValueError(
+            f"{run.path} was started with another config ({file}); use a new --run-dir, or the "
+            "same profile and overrides to resume it"
+        )
+
+
+def record(
+    make_env: Callable[[int, int, str], EnvBase],
+    env_id: str,
+    policy: Callable,
+    path: Path,
+    *,
+    source: str,
+    policy_id: str,
+    seed: int,
+    num_envs: int,
+    device: str,
+    frames: int | None = None,
+    episodes: int | None = None,
+    rename_keys: dict | None = None,
+    exclude_keys: tuple = ("collector",),
+    metadata: dict | None = None,
+    required_keys: tuple | None = None,
+    progress: bool = True,
+) -> ExpertDataset:
+    """Plays ``policy`` in ``num_envs`` games until the dataset at ``path`` holds ``frames``
+    transitions (or ``episodes`` episodes), appending to what an interrupted run left there."""
+    done_frames, done_episodes = 0, 0
+    if (path / "meta.json").exists():
+        existing = ExpertDataset.open(path)
+        done_frames, done_episodes = len(existing), existing.num_episodes
+    target, done = (frames, done_frames) if episodes is None else (episodes, done_episodes)
+    if done >= target:
+        return ExpertDataset.open(path)
+    env = make_env(num_envs, seed + done_episodes, device)
+    collector = Collector(
+        env, policy, frames_per_batch=num_envs * 64, total_frames=-1, device=device
+    )
+    unit = "frame" if episodes is None else "episode"
+    bar = tqdm(
+        total=target, initial=done, desc=f"record {path.name}", unit=unit, disable=not progress
+    )
+    with ExpertDataset.writer(
+        path,
+        source=source,
+        env_id=env_id,
+        policy_id=policy_id,
+        metadata=metadata,
+        required_keys=required_keys,
+    ) as writer:
+        recorder = EpisodeRecorder(
+            writer,
+            exclude_keys=exclude_keys,
+            rename_keys=rename_keys,
+            max_episodes=None if episodes is None else episodes - done_episodes,
+        )
+        for batch in collector:
+            recorder.extend(batch)
+            now = done + (
+                recorder.transitions_written if episodes is None else recorder.episodes_written
+            )
+            bar.update(now - bar.n)
+            if now >= target:
+                break
+    bar.close()
+    collector.shutdown()
+    return ExpertDataset.open(path)

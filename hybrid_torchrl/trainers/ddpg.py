@@ -407,6 +407,8 @@ def train_ddpg(
             frames_per_batch=config.frames_per_cycle,
             total_frames=remaining,
             device=device,
+            # The env already has what the policy needs (InitTracker only for the OU noise).
+            auto_register_policy_transforms=False,
             init_random_frames=max(0, config.warmup_frames - frames_done),
         )
         buffer = TensorDictReplayBuffer(

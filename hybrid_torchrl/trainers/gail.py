@@ -418,6 +418,8 @@ def train_gail(
             frames_per_batch=config.frames_per_batch,
             total_frames=remaining,
             device=device,
+            # The env already has what the policy needs (InitTracker only for the OU noise).
+            auto_register_policy_transforms=False,
         )
         ppo_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.frames_per_batch, device=device),

@@ -45,8 +45,14 @@ def make_pendulum(
         # ("next", "observation").
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
     )
-    transforms = [DoubleToFloat()] + ([ActionScaling()] if scale else [])
-    env = TransformedEnv(GymWrapper(vector, device=device), Compose(*transforms))
+    transforms = Compose(DoubleToFloat(), *([ActionScaling()] if scale else []))
+    env = GymWrapper(vector, device=device)
+    # torchrl wraps a vector env in a TransformedEnv of its own: extend that one.
+    env = (
+        env.append_transform(transforms)
+        if isinstance(env, TransformedEnv)
+        else (TransformedEnv(env, transforms))
+    )
     env.set_seed(seed)
     return env
 

@@ -51,8 +51,13 @@ def make_pendulum(num_envs: int, seed: int, device: str | torch.device = "cpu") 
         vectorization_mode="sync",
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
     )
-    env = TransformedEnv(
-        GymWrapper(vector, device=device), Compose(DoubleToFloat(), ActionScaling())
+    transforms = Compose(DoubleToFloat(), ActionScaling())
+    env = GymWrapper(vector, device=device)
+    # torchrl wraps a vector env in a TransformedEnv of its own: extend that one.
+    env = (
+        env.append_transform(transforms)
+        if isinstance(env, TransformedEnv)
+        else (TransformedEnv(env, transforms))
     )
     env.set_seed(seed)
     return env

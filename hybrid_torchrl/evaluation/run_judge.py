@@ -9,12 +9,14 @@ that the judge classifies as human(-proxy). Its own held-out accuracy (on episod
 training datasets that it never trained on) is reported with it, so that a judge that learnt
 nothing shows.
 
-Which key holds the compact state differs by folder: the Apple game's ``data/*`` datasets keep the
-state vector under ``"state"`` (``"observation"`` holds the frames), while its evaluation
-rollouts store the state under ``"observation"`` and say so in their metadata
-(``user_metadata["state_key"] == "observation"``). A dataset's state key is therefore its
-metadata's ``"state_key"``, else ``"state"``; the judge sees every dataset's state under one name.
-When either training dataset has no state vector, the judge works on actions alone and says so.
+The judge reads each step's compact state vector and action. The Apple game keeps the state
+under ``"state"`` both in ``data/*`` (where ``"observation"`` holds the students' frames) and in
+``rollouts/<agent>/`` (which keep no frames). A dataset may store it under another key and name
+that key in its metadata (``user_metadata["state_key"]``; run folders made before rollouts kept
+``"state"`` stored it as ``"observation"`` that way), so a dataset's state key is its metadata's
+``"state_key"``, else ``"state"``, and the judge sees every dataset's state under one name. When
+either training dataset has no state vector (Gopher records frames only), the judge works on
+actions alone and the report says so.
 
 A dataset the judge was trained on is never scored on its training episodes: scoring the human
 dataset itself (a real person's recording has no fresh rollouts) gives the held-out human windows'

@@ -273,3 +273,30 @@ def test_blindtest_make_on_the_smoke_run(apple_smoke_run, capsys):
         assert gif.n_frames == 150 and min(gif.size) >= 256
     assert (kit / "sample.gif").stat().st_size > 1000
     assert f"{2 * len(AGENTS)} clips of {len(AGENTS)} agents" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_without_a_state_vector_the_judge_reads_actions_only(apple_smoke_run, tmp_path):
+    # Gopher's datasets hold frames and no state vector: the judge falls back to actions.
+    paths = {}
+    for name in ("human_proxy", "rl_expert"):
+        source = ExpertDataset.open(apple_smoke_run / "data" / name)
+        paths[name] = tmp_path / name
+        with ExpertDataset.writer(
+            paths[name], source=source.source, env_id=source.env_id, required_keys=ROLLOUT_KEYS
+        ) as writer:
+            for index in range(4):
+                episode = source.episode(index).select(*ROLLOUT_KEYS)
+                writer.add_episode(episode.clone())
+    judge, _ = fit_run_judge(
+        paths["human_proxy"],
+        paths["rl_expert"],
+        n_actions=N_ACTIONS,
+        human_label="human_proxy",
+        seed=0,
+    )
+    assert not judge.uses_state and judge.to_dict()["inputs"] == ["action"]
+    assert "actions only (no state vector)" in judge.describe()[0]
+    # A stateful rollout is judged on its actions alone too.
+    pct = judge.identified_as_human_pct(ExpertDataset.open(apple_smoke_run / "rollouts" / "dqn"))
+    assert 0.0 <= pct <= 100.0

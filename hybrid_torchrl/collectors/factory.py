@@ -220,8 +220,19 @@ def make_collector(
         collector_kwargs=collector_kwargs,
     )
     if seed is not None:
-        collector.set_seed(seed)
+        _seed(collector, seed)
     return collector
+
+
+def _seed(collector: BaseCollector, seed: int) -> None:
+    collector.set_seed(seed)
+    # The envs were reset when the collector was built, before the seed: reset them again so
+    # that the first batch already comes from the seeded games. The multiprocess collectors'
+    # set_seed resets by itself.
+    if isinstance(collector, Collector):
+        collector.reset()
+    elif not isinstance(collector, (MultiSyncCollector, MultiAsyncCollector)):
+        collector.map_fn("reset")  # RayCollector: each actor's inner Collector
 
 
 def _build(

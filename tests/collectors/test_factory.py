@@ -194,3 +194,23 @@ def test_collector_config_feeds_make_collector():
     )
     assert sum(batch.numel() for batch in collector) == 16
     collector.shutdown()
+
+
+def test_seed_restarts_the_games_reproducibly():
+    make_env = state_env_maker(seed=0)
+    policy = greedy_policy(make_env())  # deterministic: a random policy would draw from torch's RNG
+
+    def first_batch(seed):
+        collector = make_collector(
+            make_env, policy, frames_per_batch=32, total_frames=32, seed=seed
+        )
+        (batch,) = list(collector)
+        collector.shutdown()
+        return batch
+
+    a, b, c = first_batch(5), first_batch(5), first_batch(6)
+    # The seed decides the games from the first step on.
+    assert torch.equal(a["state"], b["state"])
+    assert not torch.equal(a["state"][:, 0], c["state"][:, 0])
+    with pytest.raises(ValueError, match="seed must be an int or None"):
+        make_collector(make_env, None, frames_per_batch=32, seed=1.5)

@@ -6,14 +6,20 @@ These tests fail, not skip, when TORCS is missing: CI installs it through script
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
+import subprocess
+import sys
+import threading
 import time
+import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 from hybrid_torchrl.envs.torcs import (
@@ -101,6 +107,17 @@ def test_headless_episode_observation_reward_and_restart(installation):
         obs2, info2 = env.reset()
         assert env.process.pid == pid and info2["distance_raced"] == 0.0
         np.testing.assert_allclose(obs2, obs, atol=1e-3)
+    finally:
+        env.close()
+
+
+def test_gymnasium_env_checker_passes(installation):
+    env = TorcsEnv(max_episode_seconds=1.0)
+    try:
+        with warnings.catch_warnings():
+            # The 65 features are unbounded (trackPos, speeds): the checker warns about it.
+            warnings.filterwarnings("ignore", message=".*Box observation space .*infinity")
+            check_env(env, skip_render_check=True)
     finally:
         env.close()
 
@@ -375,3 +392,154 @@ def test_exhausted_race_file_starts_a_new_torcs(installation):
         assert pids[0] == pids[1] != pids[2] and env.restarts == 1
     finally:
         env.close()
+
+
+def _gone(pid: int) -> bool:
+    """Whether a process has exited (a zombie waiting for its reaper counts as exited)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pid: int, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if _gone(pid):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_torcs_leaves_when_its_client_process_is_killed(installation, tmp_path):
+    script = tmp_path / "client.py"
+    script.write_text(
+        "import sys, time\n"
+        "from hybrid_torchrl.envs.torcs import TorcsEnv\n"
+        "env = TorcsEnv()\n"
+        "env.reset()\n"
+        "print(env.process.pid, flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    client = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        torcs_pid = int(client.stdout.readline())
+        assert not _gone(torcs_pid)
+        client.kill()  # no chance to clean up
+        client.wait(timeout=10)
+        # The robot notices its client's process is gone and leaves TORCS within a second.
+        assert _wait_gone(torcs_pid, 5.0)
+    finally:
+        client.kill()
+
+
+def test_serve_command_and_interrupt(installation):
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    command = [
+        sys.executable,
+        "-m",
+        "hybrid_torchrl.cli",
+        "torcs",
+        "serve",
+        "--port",
+        str(port),
+        "--races",
+        "2",
+    ]
+    server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(1.0)
+    sock.connect(("127.0.0.1", port))
+    try:
+        assert (
+            _identify(sock, list(protocol.DEFAULT_RANGEFINDER_ANGLES), seconds=60.0)
+            == "***identified***"
+        )
+        sensors = protocol.parse_scr(sock.recv(4096).decode())
+        for _ in range(50):
+            sensors = protocol.parse_scr(
+                _scr_exchange(sock, protocol.format_scr_action({"accel": 1.0}))
+            )
+        assert sensors["speedX"][0] > 5.0
+        server.send_signal(signal.SIGINT)
+        out, _ = server.communicate(timeout=30)
+        assert server.returncode == 0
+        assert f"SCR server on udp://127.0.0.1:{port}" in out and "identified" in out
+        with pytest.raises((TimeoutError, ConnectionRefusedError)):
+            # TORCS is gone with the server: nobody answers any more.
+            for _ in range(3):
+                _scr_exchange(sock, protocol.format_scr_action({"accel": 1.0}))
+    finally:
+        sock.close()
+        server.kill()
+
+
+@pytest.fixture
+def virtual_display():
+    """A private Xvfb display (the installer puts Xvfb and xdotool there)."""
+    missing = [tool for tool in ("Xvfb", "xdotool") if shutil.which(tool) is None]
+    if missing:
+        pytest.fail(f"{missing} not found: run `hybrid-torchrl torcs install`", pytrace=False)
+    number = next(n for n in range(90, 200) if not os.path.exists(f"/tmp/.X11-unix/X{n}"))
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while not os.path.exists(f"/tmp/.X11-unix/X{number}") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        yield f":{number}"
+    finally:
+        server.kill()
+        server.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_3d_view_race_started_from_the_menu_is_recorded(
+    installation, virtual_display, monkeypatch, tmp_path
+):
+    from hybrid_torchrl.data import ExpertDataset
+    from hybrid_torchrl.envs.torcs.play import record_episodes
+
+    # What `play torcs` runs, with keys a person would press and a scripted driver at the wheel
+    # (so the data is human_proxy). Software OpenGL renders about one frame per second here.
+    monkeypatch.setenv("DISPLAY", virtual_display)
+    env = TorcsEnv(
+        gui=True,
+        max_episode_seconds=2.0,
+        offtrack_seconds=None,
+        reverse_seconds=None,
+        stuck_seconds=None,
+        start_timeout=120.0,
+    )
+    result: dict = {}
+
+    def session():
+        with ExpertDataset.writer(tmp_path / "gui", source="human_proxy", env_id=ENV_ID) as writer:
+            result["summaries"] = record_episodes(
+                env, TorcsHumanProxy().act, episodes=1, writer=writer
+            )
+
+    worker = threading.Thread(target=session)
+    try:
+        worker.start()
+        # Splash screen, then Race > Quick Race > New Race: Return until the race is on.
+        deadline = time.monotonic() + 120
+        while worker.is_alive() and env.raw is None and time.monotonic() < deadline:
+            subprocess.run(["xdotool", "key", "Return"], capture_output=True, check=False)
+            worker.join(2.0)
+        worker.join(120)
+        assert not worker.is_alive()
+    finally:
+        env.close()
+    assert env.gui
+    (summary,) = result["summaries"]
+    assert summary["steps"] > 80 and summary["distance_raced"] > 1.0
+    data = ExpertDataset.open(tmp_path / "gui")
+    assert data.num_episodes == 1 and data.episode_lengths == [summary["steps"]]

@@ -3,7 +3,7 @@
 Steps, each skipped when its result is already there:
 
 1. ``apt-get install``: Debian's ``torcs`` and ``libplib-dev`` (plus ``g++`` and ``xz-utils`` to
-   build the robot), non-interactive.
+   build the robot, ``xvfb`` and ``xdotool`` to test the 3D view headless), non-interactive.
 2. ``deb-src entry``: Debian's binary package has no headers, its source package has. A deb-src
    entry is derived from the machine's own apt sources (``Types: deb`` -> ``Types: deb-src``,
    Debian/Ubuntu archives only) into ``/etc/apt/sources.list.d/hybrid-torchrl-src.*``, then
@@ -40,7 +40,9 @@ from hybrid_torchrl.envs.torcs.paths import (
     torcs_source_dir,
 )
 
-APT_PACKAGES = ("torcs", "libplib-dev", "g++", "xz-utils")
+APT_PACKAGES = ("torcs", "libplib-dev", "g++", "xz-utils", "xvfb", "xdotool")
+"""TORCS and its robot headers' needs, a compiler, and a virtual X server plus a key sender so
+the tests can drive TORCS's 3D interface on a machine without a screen."""
 SOURCES_DIR = Path("/etc/apt/sources.list.d")
 DERIVED_NAME = "hybrid-torchrl-src"
 _ARCHIVE = re.compile(r"debian|ubuntu", re.IGNORECASE)

@@ -88,6 +88,7 @@ def serve(
             log(f"torcs serve: TORCS exited with code {code}:\n{process.log_tail()}")
         return code
     except KeyboardInterrupt:
+        _show_robot_lines(process, shown, log)
         log("torcs serve: interrupted, stopping TORCS")
         return 0
     finally:

@@ -27,6 +27,18 @@ from hybrid_torchrl.envs.atari.constants import (
 )
 
 
+class _GamesState:
+    """What the wrapper remembers between calls about its games."""
+
+    def __init__(self, num_envs: int) -> None:
+        self.started = False
+        # Set by seeding, which already restarted every game: the next reset only reads them.
+        self.fresh = False
+        # Games whose last step lost a life but not the game: a torchrl reset continues them.
+        self.life_lost_only = np.zeros(num_envs, dtype=bool)
+        self.last_obs: torch.Tensor | None = None
+
+
 class AtariVectorEnvWrapper(EnvBase):
     """A batch of Atari games stepped by ale-py's C++ vector interface.
 
@@ -127,12 +139,9 @@ class AtariVectorEnvWrapper(EnvBase):
         self.num_actions = int(self._vector.single_action_space.n)
         self._paddle_strength = np.ones(num_envs, dtype=np.float32)
         self._cpu = self.device is None or torch.device(self.device).type == "cpu"
-        self._started = False
-        # Set by seeding, which already restarted every game: the next reset only reads them.
-        self._fresh = False
-        # Games whose last step lost a life but not the game: a torchrl reset continues them.
-        self._life_lost_only = np.zeros(num_envs, dtype=bool)
-        self._last_obs: torch.Tensor | None = None
+        # Mutable per-step state lives in a plain object: attribute writes on an EnvBase go
+        # through nn.Module.__setattr__, which costs microseconds on every step.
+        self._games = _GamesState(num_envs)
         self._make_specs()
 
     def _make_specs(self) -> None:
@@ -163,41 +172,41 @@ class AtariVectorEnvWrapper(EnvBase):
         # and the next full reset only reads their first observations.
         seeds = None if seed is None else np.arange(seed, seed + self.num_envs, dtype=np.int64)
         self._full_reset(seeds)
-        self._fresh = True
+        self._games.fresh = True
 
     def _full_reset(self, seeds: np.ndarray | None) -> None:
         if seeds is None:
             seeds = np.full(self.num_envs, -1, dtype=np.int64)
         obs, _ = self._ale.reset(np.arange(self.num_envs, dtype=np.int64), seeds)
-        self._last_obs = torch.from_numpy(obs)
-        self._life_lost_only[:] = False
-        self._started = True
+        self._games.last_obs = torch.from_numpy(obs)
+        self._games.life_lost_only[:] = False
+        self._games.started = True
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         reset = None if tensordict is None else tensordict.get("_reset", None)
         if reset is None:
             mask = np.ones(self.num_envs, dtype=bool)
             # A reset without a mask starts every game afresh, lives lost or not.
-            self._life_lost_only[:] = False
+            self._games.life_lost_only[:] = False
         else:
             mask = reset.reshape(self.num_envs).cpu().numpy()
-        if not self._started:
+        if not self._games.started:
             self._full_reset(None)
-        elif not self._fresh:
+        elif not self._games.fresh:
             # Games that only lost a life go on: DeepMind's EpisodicLifeEnv convention.
-            restart = mask & ~self._life_lost_only
+            restart = mask & ~self._games.life_lost_only
             if restart.all():
                 self._full_reset(None)
             elif restart.any():
                 indices = np.flatnonzero(restart).astype(np.int64)
                 obs, _ = self._ale.reset(indices, np.full(len(indices), -1, dtype=np.int64))
-                self._last_obs = torch.from_numpy(obs)
-        self._life_lost_only[mask] = False
-        self._fresh = False
+                self._games.last_obs = torch.from_numpy(obs)
+        self._games.life_lost_only[mask] = False
+        self._games.fresh = False
         zeros = torch.zeros((self.num_envs, 1), dtype=torch.bool)
         return TensorDict(
             {
-                "observation": self._to_device(self._last_obs),
+                "observation": self._to_device(self._games.last_obs),
                 "done": self._to_device(zeros),
                 "terminated": self._to_device(zeros.clone()),
                 "truncated": self._to_device(zeros.clone()),
@@ -210,27 +219,47 @@ class AtariVectorEnvWrapper(EnvBase):
         action = tensordict.get("action")
         if not self._cpu:
             action = action.cpu()
-        self._ale.send(action.numpy(), self._paddle_strength)
+        actions = action.numpy().reshape(-1)
+        # ale-py's C++ side deadlocks on an out-of-range action instead of raising.
+        if (
+            actions.shape[0] != self.num_envs
+            or actions.dtype.kind not in "iu"
+            or actions.min() < 0
+            or actions.max() >= self.num_actions
+        ):
+            raise ValueError(
+                f"action must hold {self.num_envs} integer ids in [0, {self.num_actions}), "
+                f"got {action.dtype} {tuple(action.shape)} values {actions.tolist()}"
+            )
+        self._ale.send(actions, self._paddle_strength)
         obs, reward, terminated, truncated, info = self._ale.recv()
         if self.terminal_on_life_loss:
             # With life_loss_info the C++ side reports a lost life as terminated; only a
             # game with lives left continues after torchrl's reset.
-            self._life_lost_only = terminated & (info["lives"] > 0)
+            np.logical_and(terminated, info["lives"] > 0, out=self._games.life_lost_only)
         obs_t = torch.from_numpy(obs)
-        self._last_obs = obs_t
-        terminated_t = torch.from_numpy(terminated).unsqueeze(-1)
-        truncated_t = torch.from_numpy(truncated).unsqueeze(-1)
-        return TensorDict(
-            {
-                "observation": self._to_device(obs_t),
-                "reward": self._to_device(torch.from_numpy(reward).to(torch.float32).unsqueeze(-1)),
-                "done": self._to_device(terminated_t | truncated_t),
-                "terminated": self._to_device(terminated_t),
-                "truncated": self._to_device(truncated_t),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        self._games.last_obs = obs_t
+        # Shapes and dtypes are fixed by the specs, so the small conversions stay in numpy and
+        # the output skips TensorDict's validation, as torchrl's own GymLikeEnv._step does: at
+        # ~1.5 ms per batched step of 8 games every 10 us of Python is ~0.7% of throughput.
+        terminated = terminated.reshape(self.num_envs, 1)
+        truncated = truncated.reshape(self.num_envs, 1)
+        out = {
+            "observation": obs_t,
+            "reward": torch.from_numpy(reward.astype(np.float32).reshape(self.num_envs, 1)),
+            "done": torch.from_numpy(terminated | truncated),
+            "terminated": torch.from_numpy(terminated),
+            "truncated": torch.from_numpy(truncated),
+        }
+        if not self._cpu:
+            out = {key: self._to_device(value) for key, value in out.items()}
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # EnvBase reshapes rewards and fills in missing done keys here; ``_step`` already
+        # returns every key in its spec's shape and dtype (check_env_specs in the tests), so
+        # the per-step pass over the specs is skipped.
+        return next_tensordict
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         self._vector = None

@@ -1,0 +1,199 @@
+"""Gopher env throughput: the batched torchrl env through a torchrl Collector vs raw ale-py.
+
+Figures (agent steps per second, frame skip 4; higher is better for every metric):
+
+- ``vector_collector``: ``torchrl.collectors.Collector`` with a random policy over
+  ``make_gopher_env(N)`` (ale-py's C++ vector env as one batched torchrl env), default collector
+  settings. Baseline: ale-py's ``AtariVectorEnv`` with the same N, threads and preprocessing,
+  stepped directly with random actions. The goal is a ratio >= 0.8.
+- ``vector_collector_same_td``: the same with ``return_same_td=True`` (the collector hands out
+  its own buffer instead of a copy, as when each batch goes straight into a replay buffer).
+- ``single_collector``: a Collector over ``make_gopher_env(backend="single")`` (one game,
+  preprocessing in torch). Baseline: gymnasium's ``ALE/Gopher-v5`` at frame skip 4 without any
+  preprocessing, stepped directly with random actions.
+
+Baseline and candidates are timed in turns within each repeat (the machine is shared), the
+first batch of each is a warm-up, and each figure is the median over the repeats. Prints the
+thread counts, then one JSON object per figure.
+
+Run: ``.venv/bin/python benchmarks/bench_gopher_env.py [--num-envs 8] [--repeats 5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+
+from hybrid_torchrl.envs.atari import GOPHER_ENV_ID, make_gopher_env
+from hybrid_torchrl.envs.atari.constants import DEFAULT_MAX_EPISODE_STEPS, GOPHER_ROM
+
+
+def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> Callable[[int], float]:
+    """ale-py's vector env with the settings ``make_gopher_env`` uses; returns a timer."""
+    from ale_py.vector_env import AtariVectorEnv
+
+    env = AtariVectorEnv(
+        GOPHER_ROM,
+        num_envs,
+        num_threads=num_threads,
+        max_num_frames_per_episode=DEFAULT_MAX_EPISODE_STEPS * 4,
+        autoreset_mode="NextStep",
+        reward_clipping=False,
+        use_fire_reset=False,
+    )
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    num_actions = int(env.single_action_space.n)
+
+    def run(steps: int) -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step(rng.integers(0, num_actions, num_envs))
+        return steps * num_envs / (time.perf_counter() - start)
+
+    return run
+
+
+def raw_single_stepper(seed: int) -> Callable[[int], float]:
+    """gymnasium's ALE/Gopher-v5 at frame skip 4, no preprocessing; returns a timer."""
+    import ale_py
+    import gymnasium as gym
+
+    gym.register_envs(ale_py)
+    env = gym.make(GOPHER_ENV_ID, frameskip=4, repeat_action_probability=0.0)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+
+    def run(steps: int) -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = env.step(int(rng.integers(0, 8)))
+            if terminated or truncated:
+                env.reset()
+        return steps / (time.perf_counter() - start)
+
+    return run
+
+
+def collector_stepper(collector: Collector, frames_per_batch: int) -> Callable[[int], float]:
+    """Returns a timer of one collector batch."""
+    iterator = iter(collector)
+
+    def run(_: int) -> float:
+        start = time.perf_counter()
+        next(iterator)
+        return frames_per_batch / (time.perf_counter() - start)
+
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--frames-per-batch", type=int, default=8 * 128)
+    parser.add_argument(
+        "--single-frames", type=int, default=256, help="frames per single-env batch"
+    )
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--num-threads", type=int, default=0, help="ale-py C++ threads (0: per core)"
+    )
+    parser.add_argument("--torch-threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.frames_per_batch % args.num_envs:
+        raise ValueError(
+            f"--frames-per-batch ({args.frames_per_batch}) must be a multiple of --num-envs "
+            f"({args.num_envs})"
+        )
+    torch.set_num_threads(args.torch_threads)
+    n = args.num_envs
+    fpb = args.frames_per_batch
+    print(
+        json.dumps(
+            {
+                "threads": {
+                    "torch": torch.get_num_threads(),
+                    "ale_vector_threads": args.num_threads or os.cpu_count(),
+                    "cpu_count": os.cpu_count(),
+                },
+                "num_envs": n,
+                "frames_per_batch": fpb,
+                "repeats": args.repeats,
+            }
+        ),
+        flush=True,
+    )
+
+    collectors = {
+        "vector_collector": Collector(
+            make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
+            None,
+            frames_per_batch=fpb,
+            total_frames=-1,
+        ),
+        "vector_collector_same_td": Collector(
+            make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
+            None,
+            frames_per_batch=fpb,
+            total_frames=-1,
+            return_same_td=True,
+        ),
+        "single_collector": Collector(
+            make_gopher_env(backend="single", seed=args.seed),
+            None,
+            frames_per_batch=args.single_frames,
+            total_frames=-1,
+        ),
+    }
+    timers: dict[str, Callable[[int], float]] = {
+        "raw_vector": raw_vector_stepper(n, args.num_threads, args.seed),
+        "raw_single": raw_single_stepper(args.seed),
+        "vector_collector": collector_stepper(collectors["vector_collector"], fpb),
+        "vector_collector_same_td": collector_stepper(collectors["vector_collector_same_td"], fpb),
+        "single_collector": collector_stepper(collectors["single_collector"], args.single_frames),
+    }
+    steps = {"raw_vector": fpb // n, "raw_single": args.single_frames}
+    for name, timer in timers.items():
+        timer(steps.get(name, 0))  # warm-up, not counted
+    results: dict[str, list[float]] = {name: [] for name in timers}
+    names = list(timers)
+    for repeat in range(args.repeats):
+        # Alternate the order so that drifts in the machine's load hit every figure alike.
+        for name in names if repeat % 2 == 0 else names[::-1]:
+            results[name].append(timers[name](steps.get(name, 0)))
+    for collector in collectors.values():
+        collector.shutdown()
+
+    median = {name: statistics.median(values) for name, values in results.items()}
+    figures = (
+        ("vector_collector", "raw_vector", f"ale_py.AtariVectorEnv({n}) random actions"),
+        ("vector_collector_same_td", "raw_vector", f"ale_py.AtariVectorEnv({n}) random actions"),
+        ("single_collector", "raw_single", "gymnasium ALE/Gopher-v5 frameskip=4, no preprocessing"),
+    )
+    for name, baseline, label in figures:
+        print(
+            json.dumps(
+                {
+                    "benchmark": "gopher_env",
+                    "metric": f"agent_steps_per_s/{name}",
+                    "value": round(median[name], 1),
+                    "baseline": label,
+                    "baseline_value": round(median[baseline], 1),
+                    "ratio": round(median[name] / median[baseline], 3),
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -136,9 +136,8 @@ def run_alpha(
     Returns:
         The alpha's folder, ``RUN/sweep/alpha_<a>/``.
     """
-    from hybrid_torchrl.data import ROLLOUT_KEYS
-    from hybrid_torchrl.trainers.pipeline import greedy_student
-    from hybrid_torchrl.trainers.stages import RunFolder, record
+    from hybrid_torchrl.trainers.pipeline import evaluate_policy, greedy_student
+    from hybrid_torchrl.trainers.stages import RunFolder
     from hybrid_torchrl.trainers.student import load_student, train_student
 
     label = alpha_label(alpha)
@@ -175,22 +174,15 @@ def run_alpha(
     student = load_student(
         observation_shape(task, config), task.n_actions, student_config, student_dir, device
     )
-    # The arguments of the pipeline's own evaluation stage, so the rollouts hold the same keys.
-    record(
-        task.make_env,
-        task.env_id,
+    # The pipeline's own evaluation, so the rollouts hold the same keys and the same games.
+    evaluate_policy(
+        task,
         greedy_student(student),
         rollouts,
-        episodes=episodes,
-        source="agent",
-        policy_id=label,
-        # The base run's evaluation seed: every student plays the games the run's agents played.
-        seed=config.seed + 1000,
-        num_envs=config.evaluation.num_envs,
+        config,
+        name=label,
         device=device,
-        exclude_keys=task.eval_exclude_keys,
-        required_keys=ROLLOUT_KEYS,
-        metadata=task.eval_metadata,
+        episodes=episodes,
         progress=progress,
     )
     folder.mark("evaluate", episodes=episodes, seconds=round(time.monotonic() - started, 2))

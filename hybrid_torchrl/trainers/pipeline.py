@@ -203,22 +203,7 @@ def run_discrete(
             path = run.path / "rollouts" / name
             if path.exists():
                 shutil.rmtree(path)
-            record(
-                task.make_env,
-                task.env_id,
-                policy,
-                path,
-                episodes=config.evaluation.episodes,
-                source="human_proxy" if name == "human_proxy" else "agent",
-                policy_id=name,
-                seed=seed + 1000,
-                num_envs=config.evaluation.num_envs,
-                device=device,
-                exclude_keys=task.eval_exclude_keys,
-                required_keys=ROLLOUT_KEYS,
-                metadata=task.eval_metadata,
-                progress=progress,
-            )
+            evaluate_policy(task, policy, path, config, name=name, device=device, progress=progress)
         return {"agents": list(agents)}
 
     stage("evaluate", evaluate_all)
@@ -237,6 +222,37 @@ def run_discrete(
         logger_shutdown()
     probe_env.close()
     return run.path
+
+
+def evaluate_policy(
+    task: DiscreteTask,
+    policy: Callable,
+    path: Path,
+    config: DiscreteRunConfig,
+    *,
+    name: str,
+    device: str,
+    episodes: int | None = None,
+    progress: bool = True,
+) -> ExpertDataset:
+    """Records ``policy``'s evaluation episodes at ``path``: every agent plays the same games
+    (the run's evaluation seed) and the rollouts keep what the report reads."""
+    return record(
+        task.make_env,
+        task.env_id,
+        policy,
+        path,
+        episodes=config.evaluation.episodes if episodes is None else episodes,
+        source="human_proxy" if name == "human_proxy" else "agent",
+        policy_id=name,
+        seed=config.seed + 1000,
+        num_envs=config.evaluation.num_envs,
+        device=device,
+        exclude_keys=task.eval_exclude_keys,
+        required_keys=ROLLOUT_KEYS,
+        metadata=task.eval_metadata,
+        progress=progress,
+    )
 
 
 def greedy_student(student: TensorDictModule) -> Callable[[TensorDictBase], TensorDictBase]:

@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "reproduce": "hybrid_torchrl.trainers.reproduce",
     "play": "hybrid_torchrl.envs.play",
     "evaluate": "hybrid_torchrl.evaluation.cli",
+    "bench": "hybrid_torchrl.bench",
     "sweep": "hybrid_torchrl.evaluation.sweep",
     "torcs": "hybrid_torchrl.envs.torcs.cli",
 }

@@ -1,0 +1,275 @@
+"""Update steps per second of the hybrid losses against plain PyTorch and torchrl's GAILLoss.
+
+One update is forward, backward and an Adam step. Each contender trains its own copy of the
+same initial network on the same fixed batch; rounds of ``--iters`` updates alternate between
+contenders, and each figure is the median of ``--repeats`` rounds after one warm-up round.
+
+- ``distill_mix_updates_per_s_{mlp,cnn}``: :class:`~hybrid_torchrl.objectives.DistillMixLoss`
+  (alpha 0.93, T 0.1, stored teacher Q-values) against the same maths written out in plain
+  PyTorch (softened teacher cross-entropy on the RL-expert states plus weighted hard
+  cross-entropy on the human states). ``mlp``: the 7-feature Apple state, hidden 256x256;
+  ``cnn``: 4x84x84 frames through the Nature CNN (the paper's student). Batches of 32 per source.
+- ``mixed_gail_updates_per_s``: :class:`~hybrid_torchrl.objectives.MixedGAILLoss` (alpha 0.5) on
+  a TORCS-sized discriminator (65 features + 2 actions, hidden 100x100) against the plain-PyTorch
+  Eq. (1) on raw logits. Batches: 64 policy, 32 RL-expert, 32 human pairs.
+- ``mixed_gail_vs_torchrl_gail_updates_per_s``: the same MixedGAILLoss update against torchrl's
+  ``GAILLoss`` on the same 128 pairs (its expert side is the 64 RL-expert and human pairs
+  together; its network ends with a sigmoid, since GAILLoss applies ``BCELoss`` to
+  probabilities).
+
+Higher is better for all. Goals: at most 10% overhead against plain PyTorch (ratio >= 0.909), and
+at least as fast as torchrl's GAILLoss (ratio >= 1). A loss that misses a goal is profiled and its
+dominant functions printed (``--profile``: always).
+
+Usage: ``python benchmarks/bench_losses.py [--quick] [--iters 50] [--repeats 5] [--threads 1]
+[--nets mlp cnn]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from common import emit, figure, interleaved_times, note, profile, setup_threads
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.objectives import GAILLoss
+
+from hybrid_torchrl.modules import DiscretePolicyNet, Discriminator
+from hybrid_torchrl.objectives import DistillMixLoss, MixedGAILLoss
+
+BENCHMARK = "losses"
+PLAIN = "plain PyTorch, same maths, network and batch: updates/s"
+N_ACTIONS = 9
+ALPHA_DISTILL, TEMPERATURE, ALPHA_GAIL = 0.93, 0.1, 0.5
+OBS_DIM, ACTION_DIM = 65, 2
+LR = 1e-4
+OVERHEAD_GOAL = 1 / 1.1  # at most 10% slower than plain PyTorch
+
+
+def check_goal(name: str, ratio: float, goal: float) -> None:
+    verdict = "met" if ratio >= goal else "MISSED"
+    note(
+        f"goal {name}: ratio >= {goal:.3f}, measured {ratio:.3f} ({1 / ratio - 1:+.1%} time): {verdict}"
+    )
+
+
+def repeat_updates(step: Callable[[], None], iters: int) -> Callable[[], None]:
+    def run() -> None:
+        for _ in range(iters):
+            step()
+
+    return run
+
+
+def distill_batch(obs_shape: tuple[int, ...], batch: int, generator: torch.Generator) -> TensorDict:
+    def observations() -> torch.Tensor:
+        if len(obs_shape) == 3:
+            return torch.randint(
+                0, 256, (batch, *obs_shape), dtype=torch.uint8, generator=generator
+            )
+        return torch.rand((batch, *obs_shape), generator=generator)
+
+    return TensorDict(
+        {
+            "rl_expert": TensorDict(
+                {
+                    "observation": observations(),
+                    "teacher_action_value": torch.randn(batch, N_ACTIONS, generator=generator),
+                },
+                [batch],
+            ),
+            "human": TensorDict(
+                {
+                    "observation": observations(),
+                    "action": torch.randint(0, N_ACTIONS, (batch,), generator=generator),
+                },
+                [batch],
+            ),
+        },
+        [],
+    )
+
+
+def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None]]:
+    generator = torch.Generator().manual_seed(0)
+    if net_kind == "cnn":
+        obs_shape, hidden = (4, 84, 84), [512]
+    else:
+        obs_shape, hidden = (7,), [256, 256]
+    data = distill_batch(obs_shape, batch, generator)
+    torch.manual_seed(0)
+    net = DiscretePolicyNet(obs_shape, N_ACTIONS, hidden=hidden, dropout=0.5)
+
+    # The project's loss.
+    loss_net = copy.deepcopy(net)
+    student = TensorDictModule(loss_net, in_keys=["observation"], out_keys=["logits"])
+    loss = DistillMixLoss(student, alpha=ALPHA_DISTILL, temperature=TEMPERATURE)
+    loss_optim = torch.optim.Adam(loss.parameters(), lr=LR)
+
+    def loss_step() -> None:
+        out = loss(data)
+        total = out["loss_distill"] + out["loss_imitation"]
+        loss_optim.zero_grad()
+        total.backward()
+        loss_optim.step()
+
+    # The same maths by hand.
+    plain_net = copy.deepcopy(net)
+    plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
+    rl_obs, q_values = data["rl_expert", "observation"], data["rl_expert", "teacher_action_value"]
+    human_obs, human_action = data["human", "observation"], data["human", "action"]
+
+    def plain_step() -> None:
+        teacher = torch.softmax(q_values / TEMPERATURE, dim=-1)
+        distill = -(teacher * torch.log_softmax(plain_net(rl_obs), dim=-1)).sum(-1).mean()
+        imitation = F.cross_entropy(plain_net(human_obs), human_action)
+        total = ALPHA_DISTILL * distill + (1 - ALPHA_DISTILL) * imitation
+        plain_optim.zero_grad()
+        total.backward()
+        plain_optim.step()
+
+    return {"plain": plain_step, "loss": loss_step}
+
+
+def gail_contenders() -> dict[str, Callable[[], None]]:
+    generator = torch.Generator().manual_seed(0)
+    sizes = {"policy": 64, "rl_expert": 32, "human": 32}
+    groups = {
+        name: TensorDict(
+            {
+                "observation": torch.randn(size, OBS_DIM, generator=generator),
+                "action": torch.rand(size, ACTION_DIM, generator=generator) * 2 - 1,
+            },
+            [size],
+        )
+        for name, size in sizes.items()
+    }
+    data = TensorDict(groups, [])
+    torch.manual_seed(0)
+    net = Discriminator(OBS_DIM, ACTION_DIM, hidden=(100, 100))
+
+    mixed_net = copy.deepcopy(net)
+    mixed = MixedGAILLoss(
+        TensorDictModule(mixed_net, in_keys=["observation", "action"], out_keys=["d_logits"]),
+        alpha=ALPHA_GAIL,
+    )
+    mixed_optim = torch.optim.Adam(mixed.parameters(), lr=LR)
+
+    def mixed_step() -> None:
+        total = mixed(data)["loss_discriminator"]
+        mixed_optim.zero_grad()
+        total.backward()
+        mixed_optim.step()
+
+    plain_net = copy.deepcopy(net)
+    plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
+    observations = torch.cat([groups[name]["observation"] for name in sizes])
+    actions = torch.cat([groups[name]["action"] for name in sizes])
+    split = list(sizes.values())
+
+    def plain_step() -> None:
+        logits = plain_net(observations, actions).squeeze(-1)
+        policy, rl_expert, human = logits.split(split)
+        # Eq. (1) on raw logits: -log(1 - D) = softplus(x), -log D = softplus(-x).
+        total = (
+            F.softplus(policy).mean()
+            + ALPHA_GAIL * F.softplus(-rl_expert).mean()
+            + (1 - ALPHA_GAIL) * F.softplus(-human).mean()
+        )
+        plain_optim.zero_grad()
+        total.backward()
+        plain_optim.step()
+
+    gail_net = copy.deepcopy(net)
+    gail = GAILLoss(
+        TensorDictSequential(
+            TensorDictModule(gail_net, in_keys=["observation", "action"], out_keys=["d_raw"]),
+            TensorDictModule(torch.sigmoid, in_keys=["d_raw"], out_keys=["d_logits"]),
+        )
+    )
+    gail_optim = torch.optim.Adam(gail.parameters(), lr=LR)
+    expert = torch.cat([groups["rl_expert"], groups["human"]])
+    gail_data = TensorDict(
+        {
+            "observation": expert["observation"],
+            "action": expert["action"],
+            "collector_observation": groups["policy"]["observation"],
+            "collector_action": groups["policy"]["action"],
+        },
+        [sizes["policy"]],
+    )
+
+    def gail_step() -> None:
+        total = gail(gail_data)["loss"]
+        gail_optim.zero_grad()
+        total.backward()
+        gail_optim.step()
+
+    return {"plain": plain_step, "gail": gail_step, "mixed": mixed_step}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer updates and repeats")
+    parser.add_argument("--iters", type=int, default=None, help="updates per round (MLPs)")
+    parser.add_argument("--cnn-iters", type=int, default=None, help="updates per round (CNN)")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--nets", nargs="+", default=["mlp", "cnn"], choices=["mlp", "cnn"])
+    parser.add_argument("--profile", action="store_true", help="profile even if goals are met")
+    args = parser.parse_args(argv)
+    iters = args.iters or (50 if args.quick else 200)
+    cnn_iters = args.cnn_iters or (3 if args.quick else 10)
+    repeats = args.repeats or (3 if args.quick else 7)
+    for name, value in (("iters", iters), ("cnn-iters", cnn_iters), ("repeats", repeats)):
+        if value < 1:
+            parser.error(f"--{name} must be >= 1, got {value}")
+
+    setup_threads(args.threads)
+    note(f"updates per round: {iters} (MLP), {cnn_iters} (CNN); median of {repeats} rounds")
+    figures = []
+    for net_kind in args.nets:
+        count = cnn_iters if net_kind == "cnn" else iters
+        steps = distill_contenders(net_kind, batch=32)
+        times = interleaved_times(
+            {name: repeat_updates(step, count) for name, step in steps.items()}, repeats=repeats
+        )
+        rate, plain = count / times["loss"], count / times["plain"]
+        figures.append(
+            figure(BENCHMARK, f"distill_mix_updates_per_s_{net_kind}", rate, PLAIN, plain)
+        )
+        check_goal(f"DistillMixLoss ({net_kind}) vs plain PyTorch", rate / plain, OVERHEAD_GOAL)
+        if args.profile or rate / plain < OVERHEAD_GOAL:
+            profile(
+                f"{count} DistillMixLoss ({net_kind}) updates", repeat_updates(steps["loss"], count)
+            )
+
+    steps = gail_contenders()
+    times = interleaved_times(
+        {name: repeat_updates(step, iters) for name, step in steps.items()}, repeats=repeats
+    )
+    mixed, plain, gail = (iters / times[name] for name in ("mixed", "plain", "gail"))
+    figures.append(figure(BENCHMARK, "mixed_gail_updates_per_s", mixed, PLAIN, plain))
+    figures.append(
+        figure(
+            BENCHMARK,
+            "mixed_gail_vs_torchrl_gail_updates_per_s",
+            mixed,
+            "torchrl GAILLoss on the same 128 pairs: updates/s",
+            gail,
+        )
+    )
+    check_goal("MixedGAILLoss vs plain PyTorch", mixed / plain, OVERHEAD_GOAL)
+    check_goal("MixedGAILLoss vs torchrl GAILLoss", mixed / gail, 1.0)
+    if args.profile or mixed / plain < OVERHEAD_GOAL or mixed < gail:
+        profile(f"{iters} MixedGAILLoss updates", repeat_updates(steps["mixed"], iters))
+        profile(f"{iters} torchrl GAILLoss updates", repeat_updates(steps["gail"], iters))
+    emit(figures)
+
+
+if __name__ == "__main__":
+    main()

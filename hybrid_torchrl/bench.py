@@ -1,0 +1,226 @@
+"""``hybrid-torchrl bench``: runs the benchmark scripts and tabulates their figures.
+
+Each ``benchmarks/bench_<name>.py`` script at the repository root runs in its own Python process
+(``sys.executable``) and prints one JSON figure per line (see ``benchmarks/common.py``) plus
+``#`` notes (thread counts, goals, profiles). This command collects them into ``bench.csv``
+(columns ``benchmark,metric,value,baseline,ratio``) and ``bench.md`` (a table, then each
+script's notes) in the current folder or ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hybrid_torchrl
+
+BENCHMARKS_DIR = Path(hybrid_torchrl.__file__).resolve().parents[1] / "benchmarks"
+SCRIPT_PREFIX = "bench_"
+FIGURE_KEYS = ("benchmark", "metric", "value", "baseline", "baseline_value", "ratio")
+CSV_COLUMNS = ("benchmark", "metric", "value", "baseline", "ratio")
+
+
+@dataclass
+class ScriptResult:
+    """What one benchmark script printed."""
+
+    name: str
+    returncode: int
+    seconds: float
+    figures: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    stderr_tail: str = ""
+
+
+def available_benchmarks(folder: Path | None = None) -> dict[str, Path]:
+    """``name -> script`` for every ``bench_<name>.py`` in ``folder`` (default: the repository's
+    ``benchmarks/``), sorted by name."""
+    folder = BENCHMARKS_DIR if folder is None else folder
+    if not folder.is_dir():
+        raise FileNotFoundError(
+            f"no benchmarks folder at {folder}: the bench command runs from a source checkout "
+            "of hybrid-torchrl"
+        )
+    scripts = sorted(folder.glob(f"{SCRIPT_PREFIX}*.py"))
+    return {script.stem[len(SCRIPT_PREFIX) :]: script for script in scripts}
+
+
+def select_benchmarks(names: list[str], available: dict[str, Path]) -> dict[str, Path]:
+    """The scripts for ``names`` (all when empty); ``bench_apple_env`` and ``apple_env`` both work.
+
+    Raises:
+        ValueError: naming the unknown names and listing the available ones.
+    """
+    if not names:
+        return dict(available)
+    chosen, unknown = {}, []
+    for raw in names:
+        name = raw.removesuffix(".py").removeprefix(SCRIPT_PREFIX)
+        if name in available:
+            chosen[name] = available[name]
+        else:
+            unknown.append(raw)
+    if unknown:
+        raise ValueError(
+            f"unknown benchmark(s) {', '.join(map(repr, unknown))}; available: "
+            f"{', '.join(available) or '(none)'}"
+        )
+    return chosen
+
+
+def parse_output(stdout: str) -> tuple[list[dict[str, Any]], list[str]]:
+    """Splits a script's output into its JSON figures and its ``#`` notes.
+
+    Raises:
+        ValueError: for a JSON line that is not a figure with the six expected keys.
+    """
+    figures, notes = [], []
+    for line in stdout.splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            item = json.loads(line)
+            missing = [key for key in FIGURE_KEYS if key not in item]
+            if missing:
+                raise ValueError(f"benchmark figure {line!r} lacks the keys {missing}")
+            figures.append(item)
+        elif line.startswith("#"):
+            notes.append(line.lstrip("# ").rstrip())
+    return figures, notes
+
+
+def run_script(
+    name: str, script: Path, *, quick: bool, extra_args: list[str], timeout: float | None
+) -> ScriptResult:
+    """Runs one script in a subprocess and collects its figures and notes."""
+    command = [sys.executable, str(script), *(["--quick"] if quick else []), *extra_args]
+    print(f"[bench] {name}: {shlex.join(command)}", file=sys.stderr, flush=True)
+    start = time.monotonic()
+    try:
+        completed = subprocess.run(
+            command,
+            cwd=script.parent,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+    except subprocess.TimeoutExpired as error:
+        stdout = error.stdout.decode() if isinstance(error.stdout, bytes) else error.stdout or ""
+        figures, notes = parse_output(stdout)
+        return ScriptResult(
+            name, -1, time.monotonic() - start, figures, notes, f"timed out after {timeout} s"
+        )
+    figures, notes = parse_output(completed.stdout)
+    return ScriptResult(
+        name,
+        completed.returncode,
+        time.monotonic() - start,
+        figures,
+        notes,
+        "\n".join(completed.stderr.strip().splitlines()[-15:]),
+    )
+
+
+def write_csv(path: Path, results: list[ScriptResult]) -> None:
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CSV_COLUMNS)
+        for result in results:
+            for item in result.figures:
+                writer.writerow([_cell(item[key]) for key in CSV_COLUMNS])
+
+
+def write_markdown(path: Path, results: list[ScriptResult], *, quick: bool) -> None:
+    lines = [
+        "# Benchmarks",
+        "",
+        f"{'Quick run' if quick else 'Full run'} of {len(results)} script(s) on "
+        f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}. `ratio` = value / baseline value; higher is "
+        "better for every figure (see each script's docstring).",
+        "",
+        "| benchmark | metric | value | baseline | baseline value | ratio |",
+        "| --- | --- | ---: | --- | ---: | ---: |",
+    ]
+    for result in results:
+        for item in result.figures:
+            cells = [_cell(item[key]) for key in FIGURE_KEYS]
+            lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
+    for result in results:
+        status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode})"
+        lines += ["", f"## {result.name} ({status}, {result.seconds:.0f} s)", ""]
+        lines += [f"    {note}" for note in result.notes] or ["(no notes)"]
+        if result.returncode != 0 and result.stderr_tail:
+            lines += ["", "stderr (last lines):", ""]
+            lines += [f"    {line}" for line in result.stderr_tail.splitlines()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def run(args: argparse.Namespace) -> int:
+    available = available_benchmarks()
+    chosen = select_benchmarks(list(args.names), available)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    if args.timeout is not None and args.timeout <= 0:
+        raise ValueError(f"--timeout must be > 0 seconds, got {args.timeout}")
+    extra = shlex.split(args.script_args) if args.script_args else []
+    results = [
+        run_script(name, script, quick=args.quick, extra_args=extra, timeout=args.timeout)
+        for name, script in chosen.items()
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "bench.csv", results)
+    write_markdown(out / "bench.md", results, quick=args.quick)
+    for result in results:
+        print(f"[bench] {result.name}: {len(result.figures)} figures in {result.seconds:.0f} s")
+    print(f"[bench] wrote {out / 'bench.csv'} and {out / 'bench.md'}")
+    failed = [result for result in results if result.returncode != 0]
+    for result in failed:
+        print(
+            f"hybrid-torchrl bench: {result.name} failed (exit {result.returncode}):\n"
+            f"{result.stderr_tail}",
+            file=sys.stderr,
+        )
+    return 1 if failed else 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Adds the ``bench`` sub-command."""
+    try:
+        names = ", ".join(available_benchmarks())
+    except FileNotFoundError:
+        names = "(no benchmarks folder found)"
+    parser = subparsers.add_parser(
+        "bench",
+        help="run the benchmark scripts and write bench.md and bench.csv",
+        description=f"Runs benchmarks/bench_<NAME>.py scripts. Available: {names}.",
+    )
+    parser.add_argument("names", nargs="*", metavar="NAME", help="benchmarks to run (all if none)")
+    parser.add_argument("--quick", action="store_true", help="pass --quick: a short run")
+    parser.add_argument("--out", default=".", help="folder for bench.md and bench.csv")
+    parser.add_argument(
+        "--script-args",
+        default="",
+        metavar="ARGS",
+        help="extra arguments for every script, as one string: --script-args='--repeats 1'",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=None, help="seconds allowed to each script"
+    )
+    parser.set_defaults(func=run)

@@ -419,12 +419,13 @@ def test_torcs_leaves_when_its_client_process_is_killed(installation, tmp_path):
         "from hybrid_torchrl.envs.torcs import TorcsEnv\n"
         "env = TorcsEnv()\n"
         "env.reset()\n"
-        "print(env.process.pid, flush=True)\n"
+        "print(env.process.pid, env.process.workdir, flush=True)\n"
         "time.sleep(600)\n"
     )
     client = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     try:
-        torcs_pid = int(client.stdout.readline())
+        pid_text, workdir = client.stdout.readline().split()
+        torcs_pid = int(pid_text)
         assert not _gone(torcs_pid)
         client.kill()  # no chance to clean up
         client.wait(timeout=10)
@@ -432,6 +433,8 @@ def test_torcs_leaves_when_its_client_process_is_killed(installation, tmp_path):
         assert _wait_gone(torcs_pid, 5.0)
     finally:
         client.kill()
+        if "workdir" in locals():
+            shutil.rmtree(workdir, ignore_errors=True)  # the killed client could not
 
 
 def test_serve_command_and_interrupt(installation):
@@ -543,3 +546,18 @@ def test_3d_view_race_started_from_the_menu_is_recorded(
     assert summary["steps"] > 80 and summary["distance_raced"] > 1.0
     data = ExpertDataset.open(tmp_path / "gui")
     assert data.num_episodes == 1 and data.episode_lengths == [summary["steps"]]
+
+
+def test_car_is_selectable(installation):
+    fuel = {}
+    for car in ("car1-trb1", "p406"):
+        env = TorcsEnv(car=car, max_episode_seconds=1.0)
+        try:
+            env.reset()
+            fuel[car] = env.raw["fuel"]  # each car model starts with its own fuel load
+        finally:
+            env.close()
+    assert fuel["car1-trb1"] == pytest.approx(94.0, abs=0.5)
+    assert fuel["p406"] == pytest.approx(50.0, abs=0.5)
+    with pytest.raises(ValueError, match="unknown TORCS car 'tractor'"):
+        TorcsEnv(car="tractor")

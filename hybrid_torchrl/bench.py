@@ -2,7 +2,8 @@
 
 Each ``benchmarks/bench_<name>.py`` script at the repository root runs in its own Python process
 (``sys.executable``) and prints one JSON figure per line (see ``benchmarks/common.py``) plus
-``#`` notes (thread counts, goals, profiles). This command collects them into ``bench.csv``
+``#`` notes (thread counts, goals, profiles). Every such script accepts ``--quick`` for a short
+run. This command collects them into ``bench.csv``
 (columns ``benchmark,metric,value,baseline,ratio``) and ``bench.md`` (a table, then each
 script's notes) in the current folder or ``--out``.
 """
@@ -119,13 +120,14 @@ def run_script(
             name, -1, time.monotonic() - start, figures, notes, f"timed out after {timeout} s"
         )
     figures, notes = parse_output(completed.stdout)
+    stderr_tail = "\n".join(completed.stderr.strip().splitlines()[-15:])
+    if quick and "unrecognized arguments: --quick" in completed.stderr:
+        stderr_tail = (
+            f"{script.name} has no --quick flag; every benchmarks/bench_*.py script must accept "
+            f"--quick (a short run) for `hybrid-torchrl bench --quick`\n{stderr_tail}"
+        )
     return ScriptResult(
-        name,
-        completed.returncode,
-        time.monotonic() - start,
-        figures,
-        notes,
-        "\n".join(completed.stderr.strip().splitlines()[-15:]),
+        name, completed.returncode, time.monotonic() - start, figures, notes, stderr_tail
     )
 
 

@@ -106,3 +106,15 @@ def test_failing_script_is_reported_and_still_tabulated(tmp_path, monkeypatch, c
     markdown = (out / "bench.md").read_text()
     assert "## broken (FAILED (exit 1)" in markdown and "boom: bad thing" in markdown
     assert "| broken | m | 1 | b | 2 | 0.5 |" in markdown
+
+
+def test_script_without_quick_flag_gets_a_clear_message(tmp_path, monkeypatch, capsys):
+    scripts = tmp_path / "benchmarks"
+    scripts.mkdir()
+    (scripts / "bench_slow.py").write_text(
+        "import argparse\nargparse.ArgumentParser().parse_args()\n"
+    )
+    monkeypatch.setattr(bench, "BENCHMARKS_DIR", scripts)
+    code = main(["bench", "slow", "--quick", "--out", str(tmp_path / "out")])
+    assert code == 1
+    assert "bench_slow.py has no --quick flag" in capsys.readouterr().err

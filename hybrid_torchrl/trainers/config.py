@@ -15,7 +15,9 @@ from typing import Any
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from hybrid_torchrl.trainers.ddpg import DDPGConfig
 from hybrid_torchrl.trainers.dqn import DQNConfig
+from hybrid_torchrl.trainers.gail import GAILConfig
 from hybrid_torchrl.trainers.stages import to_dict  # noqa: F401  (re-exported for callers)
 from hybrid_torchrl.trainers.student import StudentConfig
 
@@ -102,8 +104,143 @@ class DiscreteRunConfig:
                 )
 
 
-def load_config(env: str, profile: str, overrides: list[str] | None = None) -> DiscreteRunConfig:
-    """Composes ``configs/<env>/<profile>.yaml`` with ``overrides`` and validates it."""
+@dataclass
+class TorcsEnvConfig:
+    """The race every stage drives (:class:`~hybrid_torchrl.envs.torcs.TorcsEnv` arguments)."""
+
+    name: str = "torcs"
+    track: str = "g-track-1"
+    car: str = "car1-trb1"
+    obstacles: int = 0
+    """Parked cars standing on the track ahead of the car (0-9): the paper's stationary bots."""
+    obstacle_spacing: float = 100.0
+    max_episode_seconds: float = 60.0
+    """Simulated seconds per episode while recording and training (the paper's 60 s)."""
+    action_repeat: int = 1
+    """Simulator ticks (about 0.021 s each) per agent step."""
+    offtrack_seconds: float | None = 0.5
+    reverse_seconds: float | None = 0.2
+    stuck_seconds: float | None = 5.0
+    stuck_distance: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.name != "torcs":
+            raise ValueError(f"env.name must be 'torcs' for this schema, got {self.name!r}")
+        if isinstance(self.obstacles, bool) or not 0 <= self.obstacles <= 9:
+            raise ValueError(f"env.obstacles must be an int in [0, 9], got {self.obstacles!r}")
+        if not self.max_episode_seconds > 0:
+            raise ValueError(f"env.max_episode_seconds must be > 0, got {self.max_episode_seconds}")
+        if self.action_repeat < 1:
+            raise ValueError(f"env.action_repeat must be >= 1, got {self.action_repeat}")
+        for name in ("offtrack_seconds", "reverse_seconds", "stuck_seconds"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"env.{name} must be > 0 or null, got {value}")
+
+
+@dataclass
+class DemonstrationConfig:
+    """How many episodes each expert records, and the human(-proxy) test split."""
+
+    human_episodes: int = 220
+    """The paper recorded 220 human episodes of 60 s."""
+    rl_expert_episodes: int = 220
+    record_envs: int = 1
+    human_test_fraction: float = 0.1
+    """Share of the human(-proxy) transitions held out from GAIL and the hybrid, on which the
+    report measures action MSE and log-likelihood."""
+
+    def __post_init__(self) -> None:
+        for name in ("human_episodes", "rl_expert_episodes", "record_envs"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.human_test_fraction < 1:
+            raise ValueError(
+                f"data.human_test_fraction must lie in (0, 1), got {self.human_test_fraction}"
+            )
+
+
+@dataclass
+class DrivingEvaluationConfig:
+    """The evaluation episodes every agent drives."""
+
+    episodes: int = 20
+    num_envs: int = 1
+    max_episode_seconds: float = 120.0
+    """Longer than the 60 s training episodes so that a lap (about 2 km on g-track-1) can end."""
+    stochastic: bool = True
+    """GAIL and the hybrid sample their actions (as they were trained); false drives the
+    median action ``tanh(loc)``."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "num_envs"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"evaluation.{name} must be > 0, got {getattr(self, name)}")
+        if not self.max_episode_seconds > 0:
+            raise ValueError(
+                f"evaluation.max_episode_seconds must be > 0, got {self.max_episode_seconds}"
+            )
+
+
+@dataclass
+class JudgeConfig:
+    """The human-likeness judge (human(-proxy) vs DDPG recordings)."""
+
+    window: int = 50
+    """Steps per judged window (1 s at one tick per step)."""
+    epochs: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("window", "epochs"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"judge.{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class ContinuousRunConfig:
+    """Everything one ``reproduce torcs`` run uses."""
+
+    env: TorcsEnvConfig = field(default_factory=TorcsEnvConfig)
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 0
+    needs_gpu: bool = False
+    compute_note: str = ""
+    """What the profile costs where it is costly ("days on 2 CPU cores"): printed at the start
+    and in the report."""
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    human_proxy: dict[str, Any] = field(default_factory=dict)
+    """Changes to the human proxy's :class:`~hybrid_torchrl.envs.torcs.DriverParams`."""
+    data: DemonstrationConfig = field(default_factory=DemonstrationConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    gail: GAILConfig = field(default_factory=GAILConfig)
+    hybrid_alpha: float = 0.5
+    """Weight of the RL expert in the hybrid's discriminator (Eq. (1)); GAIL uses 0."""
+    evaluation: DrivingEvaluationConfig = field(default_factory=DrivingEvaluationConfig)
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+    profile: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
+        if self.device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {self.device!r}")
+        if not 0 < self.hybrid_alpha < 1:
+            raise ValueError(
+                f"hybrid_alpha must lie in (0, 1) (0 is GAIL, 1 imitates the RL expert alone), "
+                f"got {self.hybrid_alpha}"
+            )
+
+
+SCHEMAS: dict[str, type] = {"torcs": ContinuousRunConfig}
+"""The schema of each env's configs; envs not listed use :class:`DiscreteRunConfig`."""
+
+
+def load_config(
+    env: str, profile: str, overrides: list[str] | None = None
+) -> DiscreteRunConfig | ContinuousRunConfig:
+    """Composes ``configs/<env>/<profile>.yaml`` with ``overrides`` and validates it against the
+    env's schema (:data:`SCHEMAS`)."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
 
@@ -120,7 +257,7 @@ def load_config(env: str, profile: str, overrides: list[str] | None = None) -> D
     raw = OmegaConf.to_container(raw, resolve=True)
     raw["profile"] = profile
     try:
-        schema = OmegaConf.structured(DiscreteRunConfig)
+        schema = OmegaConf.structured(SCHEMAS.get(env, DiscreteRunConfig))
         merged = OmegaConf.merge(schema, raw)
         return OmegaConf.to_object(merged)
     except OmegaConfBaseException as error:

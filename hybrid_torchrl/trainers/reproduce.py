@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from hybrid_torchrl.trainers.config import PROFILES, load_config
+from hybrid_torchrl.trainers.continuous import ContinuousTask, run_continuous
 from hybrid_torchrl.trainers.pipeline import DiscreteTask, run_discrete
 
 
@@ -75,7 +76,86 @@ def gopher_task(config) -> DiscreteTask:
     )
 
 
+def torcs_task(config) -> ContinuousTask:
+    """The real TORCS (section IV-C); checks the race and the proxy's settings at once."""
+    from dataclasses import asdict, fields, replace
+
+    from torchrl.envs import SerialEnv
+
+    from hybrid_torchrl.envs.torcs import ENV_ID, RaceSpec, TorcsHumanProxy, make_torcs_env
+    from hybrid_torchrl.envs.torcs.drivers import HUMAN_PROXY_PARAMS
+    from hybrid_torchrl.envs.torcs.paths import require_torcs
+
+    env = config.env
+    # Track, car and obstacles are checked against the installation before any stage runs.
+    RaceSpec(
+        track=env.track,
+        car=env.car,
+        obstacles=env.obstacles,
+        obstacle_spacing=env.obstacle_spacing,
+    ).validate(require_torcs())
+    known = {f.name for f in fields(HUMAN_PROXY_PARAMS)}
+    unknown = sorted(set(config.human_proxy) - known)
+    if unknown:
+        raise ValueError(f"human_proxy: unknown keys {unknown}; expected some of {sorted(known)}")
+    proxy_params = replace(HUMAN_PROXY_PARAMS, **config.human_proxy)
+    options = {
+        "track": env.track,
+        "car": env.car,
+        "obstacles": env.obstacles,
+        "obstacle_spacing": env.obstacle_spacing,
+        "action_repeat": env.action_repeat,
+        "offtrack_seconds": env.offtrack_seconds,
+        "reverse_seconds": env.reverse_seconds,
+        "stuck_seconds": env.stuck_seconds,
+        "stuck_distance": env.stuck_distance,
+    }
+
+    def factory(seconds: float):
+        def make_env(num_envs: int, seed: int, device: str):
+            def one():
+                return make_torcs_env(device=device, max_episode_seconds=seconds, **options)
+
+            # Each copy runs its own TORCS process; one env needs no batching wrapper.
+            made = one() if num_envs == 1 else SerialEnv(num_envs, one, device=device)
+            made.set_seed(seed)
+            return made
+
+        return make_env
+
+    def check_human(dataset) -> None:
+        recorded = dataset.user_metadata
+        for key in ("track", "car", "obstacles"):
+            if key in recorded and recorded[key] != options[key]:
+                raise ValueError(
+                    f"--human {dataset.path} was recorded with {key}={recorded[key]!r}, but this "
+                    f"run drives env.{key}={options[key]!r}"
+                )
+        if env.action_repeat != 1:
+            raise ValueError(
+                f"--human recordings hold one simulator tick per step; this run has "
+                f"env.action_repeat={env.action_repeat} (set env.action_repeat=1)"
+            )
+
+    return ContinuousTask(
+        name="torcs",
+        env_id=ENV_ID,
+        make_env=factory(env.max_episode_seconds),
+        make_eval_env=factory(config.evaluation.max_episode_seconds),
+        make_human_proxy=lambda seed: TorcsHumanProxy(proxy_params, seed=seed),
+        env_metadata={
+            **{k: v for k, v in options.items() if k in ("track", "car", "obstacles")},
+            "episode_seconds": env.max_episode_seconds,
+            "action_repeat": env.action_repeat,
+        },
+        human_proxy_metadata={"human_proxy_params": asdict(proxy_params)},
+        check_human=check_human,
+    )
+
+
 TASKS = {"apple": apple_task, "gopher": gopher_task}
+CONTINUOUS_TASKS = {"torcs": torcs_task}
+"""Continuous-action envs, run by :func:`run_continuous` (TASKS: discrete, :func:`run_discrete`)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -85,7 +165,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Runs (or resumes) the whole chain into one run folder and writes report.md, "
         "results.csv and charts. Extra KEY=VALUE arguments override the config.",
     )
-    parser.add_argument("env", choices=sorted(TASKS))
+    parser.add_argument("env", choices=sorted({**TASKS, **CONTINUOUS_TASKS}))
     parser.add_argument("--profile", default="cpu", choices=PROFILES)
     parser.add_argument(
         "--human", metavar="PATH", help="a dataset recorded by `play` (source human)"
@@ -100,13 +180,9 @@ def _run(args: argparse.Namespace) -> int:
     config = load_config(args.env, args.profile, args.overrides)
     run_dir = Path(args.run_dir or f"runs/{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
     started = time.monotonic()
-    path = run_discrete(
-        TASKS[args.env](config),
-        config,
-        run_dir,
-        human_dataset=args.human,
-        progress=not args.no_progress,
-    )
+    run = run_continuous if args.env in CONTINUOUS_TASKS else run_discrete
+    task = {**TASKS, **CONTINUOUS_TASKS}[args.env](config)
+    path = run(task, config, run_dir, human_dataset=args.human, progress=not args.no_progress)
     print(f"[{args.env}] done in {time.monotonic() - started:.0f} s: {path / 'report.md'}")
     print((path / "report.md").read_text().split("## Settings")[0])
     return 0

@@ -1,0 +1,71 @@
+# TORCS (paper IV-C, Tables III and IV). Profiles override what differs; any value can be
+# overridden on the command line: hybrid-torchrl reproduce torcs env.obstacles=3 ddpg.actor_lr=1e-4
+env:
+  name: torcs
+  track: g-track-1      # `hybrid-torchrl torcs tracks` lists the installed ones
+  car: car1-trb1
+  obstacles: 0          # parked cars ahead on the track (0-9): the paper's stationary bots
+  obstacle_spacing: 100.0
+  max_episode_seconds: 60.0   # the paper's recordings: 60-s episodes
+  action_repeat: 1      # simulator ticks (~0.021 s) per agent step
+  offtrack_seconds: 0.5 # null: never end an episode for leaving the track
+  reverse_seconds: 0.2
+  stuck_seconds: 5.0
+  stuck_distance: 2.0
+seed: 0
+device: auto            # auto | cpu | cuda
+threads: 0              # torch CPU threads; 0 = torch default
+needs_gpu: false
+compute_note: ""
+logger:
+  backend: csv          # csv | tensorboard | wandb
+human_proxy: {}         # DriverParams changes, e.g. +human_proxy.reaction_steps=3
+data:
+  human_episodes: 220   # the paper: 220 episodes of 60 s (792,000 transitions)
+  rl_expert_episodes: 220
+  record_envs: 1
+  human_test_fraction: 0.1
+ddpg:                   # Table III (see DDPGConfig for how "tau 10" and "epochs 100" are read)
+  total_frames: 10000000
+  epochs: null
+  epoch_cycles: 20
+  rollout_steps: 100
+  train_steps: 50
+  critic_lr: 1.0e-4
+  actor_lr: 1.0e-3
+  buffer_size: 1000000
+  gamma: 0.99
+  tau: 0.01
+  batch_size: 64
+  num_envs: 1
+  warmup_frames: 0
+  noise: ou
+  noise_sigma: 0.2
+  noise_sigma_end: null
+  actor_hidden: [64, 64]
+  critic_hidden: [64, 64]
+gail:                   # Table IV is empty in our copy of the paper: OpenAI Baselines' GAIL defaults
+  total_frames: 5000000
+  frames_per_batch: 1024
+  num_envs: 1
+  g_step: 3
+  d_step: 1
+  d_lr: 3.0e-4
+  d_entropy_coef: 1.0e-3
+  adversary_hidden: 100
+  policy_hidden: [100, 100]
+  gamma: 0.995
+  gae_lambda: 0.97
+  ppo_epochs: 10
+  minibatch_size: 64
+  policy_lr: 3.0e-4
+  checkpoint_every: 50000
+hybrid_alpha: 0.5       # the paper's alpha for TORCS; GAIL is alpha = 0
+evaluation:
+  episodes: 20
+  num_envs: 1
+  max_episode_seconds: 120.0  # a lap of g-track-1 (2,057 m) fits
+  stochastic: true      # GAIL / hybrid sample their actions, as trained
+judge:
+  window: 50            # 1 s at one tick per step
+  epochs: 20

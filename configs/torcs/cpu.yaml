@@ -1,0 +1,40 @@
+# Sized for a few CPU cores (measured on a shared 2-core machine: see the report's timings).
+# What differs from the paper, and why:
+# - one agent step is 5 simulator ticks (0.1 s): 10x fewer decisions per lap, so DDPG learns
+#   to drive in ~1e5 steps instead of millions (the proxy then reacts after 1 step = 0.1 s);
+# - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
+#   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
+# - 40 + 40 demonstration episodes, GAIL / hybrid for 1.5e5 steps each.
+defaults:
+  - base
+  - _self_
+threads: 1   # small networks on a busy machine: one thread beats contending ones
+env:
+  action_repeat: 5
+human_proxy:
+  reaction_steps: 1
+data:
+  human_episodes: 40
+  rl_expert_episodes: 40
+ddpg:
+  total_frames: 150000
+  epoch_cycles: 10
+  train_steps: 50
+  actor_lr: 1.0e-4
+  critic_lr: 1.0e-3
+  batch_size: 128
+  buffer_size: 200000
+  warmup_frames: 2000
+  noise_sigma_end: 0.05
+  noise_annealing_frames: 100000
+  actor_hidden: [128, 128]
+  critic_hidden: [128, 128]
+gail:
+  total_frames: 150000
+  frames_per_batch: 1000
+  minibatch_size: 100
+  checkpoint_every: 10000
+evaluation:
+  episodes: 10
+judge:
+  window: 20   # 2 s at 10 steps per second

@@ -1,0 +1,30 @@
+# The whole chain at toy size, about a minute or two: for tests, not for results. Episodes of 4 s,
+# so no lap is expected (a lap of g-track-1 is 2 km).
+defaults:
+  - cpu
+  - _self_
+env:
+  max_episode_seconds: 4.0
+data:
+  human_episodes: 4
+  rl_expert_episodes: 3
+ddpg:
+  total_frames: 600
+  epoch_cycles: 2
+  train_steps: 20
+  batch_size: 32
+  warmup_frames: 200
+  noise_annealing_frames: 600
+gail:
+  total_frames: 400
+  frames_per_batch: 100
+  minibatch_size: 50
+  ppo_epochs: 2
+  g_step: 1
+  checkpoint_every: 200
+evaluation:
+  episodes: 2
+  max_episode_seconds: 6.0
+judge:
+  window: 8
+  epochs: 5

@@ -236,12 +236,20 @@ def test_robot_xml_sets_cars(fake_torcs):
         ("obstacles", 10, r"obstacles must be an int in \[0, 9\]"),
         ("obstacle_spacing", 1.0, "obstacle_spacing must be > 5 m"),
         ("races", 0, "races must be an int >= 1"),
+        ("obstacles", 9, None),  # 25 + 9 * 80 m fits
+        ("obstacle_spacing", 200.0, None),  # no obstacles: spacing unused
+        ("start_distance", 901.0, "the grid would reach 901 m"),
     ],
 )
 def test_race_spec_rejects_bad_values(fake_torcs, field, value, match):
     spec = RaceSpec(**{"track": "plain", field: value})
+    if match is None:
+        assert spec.validate(fake_torcs) == "road"
+        return
     with pytest.raises(ValueError, match=match):
         spec.validate(fake_torcs)
+    with pytest.raises(ValueError, match="the grid would reach 985 m"):
+        RaceSpec(track="plain", obstacles=8, obstacle_spacing=120.0).validate(fake_torcs)
 
 
 def test_obstacles_refused_where_the_track_fixes_the_grid(fake_torcs):

@@ -50,7 +50,7 @@ def _race_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--car", default=DEFAULT_CAR)
     parser.add_argument("--obstacles", type=int, default=0, help="parked cars on the track (0-9)")
     parser.add_argument(
-        "--obstacle-spacing", type=float, default=100.0, help="metres between parked cars"
+        "--obstacle-spacing", type=float, default=80.0, help="metres between parked cars"
     )
 
 

@@ -156,7 +156,7 @@ class TorcsEnv(gym.Env):
         track: str = DEFAULT_TRACK,
         car: str = DEFAULT_CAR,
         obstacles: int = 0,
-        obstacle_spacing: float = 100.0,
+        obstacle_spacing: float = 80.0,
         max_episode_seconds: float = 60.0,
         action_repeat: int = 1,
         offtrack_seconds: float | None = 0.5,

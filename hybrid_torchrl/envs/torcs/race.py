@@ -26,6 +26,9 @@ DEFAULT_TRACK = "g-track-1"
 DEFAULT_CAR = "car1-trb1"
 MAX_OBSTACLES = 9
 """TORCS gives a robot module 10 interfaces: one drives, nine can park."""
+MAX_GRID_LENGTH = 900.0
+"""Metres the starting grid may reach back from the start line. TORCS loops forever placing a
+car further back than the track is long; the shortest Debian track (mixed-1) is 1014 m."""
 
 _COLOURS = ((0.1, 0.4, 1.0), (1.0, 0.5, 0.0))  # driven car, parked cars
 
@@ -48,7 +51,7 @@ class RaceSpec:
     track: str = DEFAULT_TRACK
     car: str = DEFAULT_CAR
     obstacles: int = 0
-    obstacle_spacing: float = 100.0
+    obstacle_spacing: float = 80.0
     obstacle_car: str | None = None
     laps: int = 1000
     races: int = 500
@@ -81,6 +84,12 @@ class RaceSpec:
             raise ValueError(f"races must be an int >= 1, got {self.races!r}")
         if not self.start_distance >= 0.0:
             raise ValueError(f"start_distance must be >= 0 m, got {self.start_distance!r}")
+        grid = self.start_distance + self.obstacles * self.obstacle_spacing
+        if grid > MAX_GRID_LENGTH:
+            raise ValueError(
+                f"the grid would reach {grid:.0f} m behind the start line (start_distance + "
+                f"obstacles * obstacle_spacing); at most {MAX_GRID_LENGTH:.0f} m fits every track"
+            )
         if self.obstacles and _track_fixes_grid(installation.track_xml(self.track)):
             raise ValueError(
                 f"track {self.track!r} sets its own starting grid, which would move the obstacles; "

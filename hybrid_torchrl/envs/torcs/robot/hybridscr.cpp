@@ -344,7 +344,11 @@ uint32_t exchange_binary(Bridge *b, const Observation &obs, uint32_t flags) {
             send_to_peer(b, &pkt, sizeof(pkt));
             continue;
         }
-        if (act.cmd == kCmdRestart) return kCmdRestart;
+        // A restart for an earlier race (a late duplicate) must not end this one.
+        if (act.cmd == kCmdRestart) {
+            if (act.episode == b->episode) return kCmdRestart;
+            continue;
+        }
         if (act.episode != b->episode || act.tick != b->tick) continue;  // stale
         b->action.steer = act.steer;
         b->action.accel = act.accel;

@@ -349,7 +349,7 @@ def test_proxy_drives_human_like_and_slower_than_the_strong_driver(installation,
 
 def test_recording_loop_writes_finished_episodes(installation, tmp_path):
     from hybrid_torchrl.data import ExpertDataset
-    from hybrid_torchrl.envs.torcs.play import record_episodes
+    from hybrid_torchrl.envs.torcs.play import play_episodes
 
     # The loop of `play torcs` with a scripted input source instead of a person's devices,
     # so the data is labelled human_proxy.
@@ -359,13 +359,13 @@ def test_recording_loop_writes_finished_episodes(installation, tmp_path):
         with ExpertDataset.writer(
             tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
         ) as writer:
-            summaries = record_episodes(env, proxy.act, episodes=2, writer=writer)
+            summaries = play_episodes(env, proxy.act, episodes=2, writer=writer)
         calls = iter(range(10**6))
         # Stopping mid-episode records nothing for that episode.
         with ExpertDataset.writer(
             tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
         ) as writer:
-            cut = record_episodes(
+            cut = play_episodes(
                 env, proxy.act, episodes=0, writer=writer, should_stop=lambda: next(calls) > 20
             )
     finally:
@@ -508,7 +508,7 @@ def test_3d_view_race_started_from_the_menu_is_recorded(
     installation, virtual_display, monkeypatch, tmp_path
 ):
     from hybrid_torchrl.data import ExpertDataset
-    from hybrid_torchrl.envs.torcs.play import record_episodes
+    from hybrid_torchrl.envs.torcs.play import play_episodes
 
     # What `play torcs` runs, with keys a person would press and a scripted driver at the wheel
     # (so the data is human_proxy). Software OpenGL renders about one frame per second here.
@@ -525,7 +525,7 @@ def test_3d_view_race_started_from_the_menu_is_recorded(
 
     def session():
         with ExpertDataset.writer(tmp_path / "gui", source="human_proxy", env_id=ENV_ID) as writer:
-            result["summaries"] = record_episodes(
+            result["summaries"] = play_episodes(
                 env, TorcsHumanProxy().act, episodes=1, writer=writer
             )
 

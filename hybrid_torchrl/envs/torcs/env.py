@@ -144,7 +144,8 @@ class TorcsEnv(gym.Env):
         robot_timeout: seconds the robot waits for an action before TORCS leaves by itself.
 
     Raises:
-        TorcsNotInstalledError: TORCS or the robot is missing (run ``hybrid-torchrl torcs install``).
+        TorcsNotInstalledError: TORCS or the robot is missing (run
+            ``hybrid-torchrl torcs install``).
         ValueError: a bad argument, naming it.
     """
 
@@ -305,7 +306,7 @@ class TorcsEnv(gym.Env):
                         obs.episode,
                         obs.tick,
                         CMD_DRIVE,
-                        steer=float(steer),
+                        steer=steer,
                         accel=accel,
                         brake=brake,
                     )
@@ -395,7 +396,7 @@ class TorcsEnv(gym.Env):
             self._process = None
 
     def _await(self, accept: Any, timeout: float) -> Observation:
-        """The first observation ``accept`` takes; raises TorcsBridgeError if TORCS dies or hangs."""
+        """The first observation ``accept`` takes; TorcsBridgeError if TORCS dies or hangs."""
         process = self._process
         assert process is not None
         link = self._link
@@ -411,7 +412,8 @@ class TorcsEnv(gym.Env):
             if obs is None:
                 if not process.alive():
                     raise TorcsBridgeError(
-                        f"TORCS (pid {process.pid}) exited with code {process.returncode}; its log ends "
+                        f"TORCS (pid {process.pid}) exited with code {process.returncode}; "
+                        "its log ends "
                         f"with:\n{process.log_tail()}"
                     )
                 if self._last is not None:
@@ -441,7 +443,7 @@ class TorcsEnv(gym.Env):
         )
 
     def _advance(self, obs: Observation) -> tuple[float, int]:
-        """Updates the episode's counters with one tick; returns (distance gained, termination code)."""
+        """Counts one tick into the episode; returns (distance gained, termination code)."""
         values = obs.values
         distance = float(values[_DIST])
         gained = distance - self._prev_distance

@@ -189,7 +189,8 @@ def add_source_entries() -> None:
     if not deb822_text and not one_line_text:
         raise InstallError(
             step,
-            "no Debian/Ubuntu `deb` entry in /etc/apt/sources.list(.d) to derive a deb-src entry from",
+            "no Debian/Ubuntu `deb` entry in /etc/apt/sources.list(.d) to derive a deb-src "
+            "entry from",
         )
     header = "# Derived by `hybrid-torchrl torcs install` from this machine's deb entries.\n"
     if deb822_text:

@@ -13,7 +13,7 @@ next race. Every finished episode is appended to the dataset with source ``"huma
 cut short by quitting is not recorded. Episodes last 60 s of simulated time and are not ended by
 going off the track (people recover), as the paper's recordings.
 
-The recording loop, :func:`record_episodes`, takes any input source, so it is tested headless
+The recording loop, :func:`play_episodes`, takes any input source, so it is tested headless
 with a scripted one; the 3D view and the devices are what a test cannot drive.
 """
 
@@ -153,7 +153,7 @@ def episode_tensordict(
     )
 
 
-def record_episodes(
+def play_episodes(
     env: TorcsEnv,
     source: InputSource,
     *,
@@ -257,10 +257,11 @@ def play(args: argparse.Namespace) -> int:
             },
         )
     print(
-        "play torcs: in TORCS choose Race > Quick Race > New Race; drive with the arrows or a gamepad"
+        "play torcs: in TORCS choose Race > Quick Race > New Race; drive with the arrows or a "
+        "gamepad"
     )
     try:
-        summaries = record_episodes(
+        summaries = play_episodes(
             env, devices, episodes=args.episodes, writer=writer, should_stop=lambda: devices.quit
         )
     finally:

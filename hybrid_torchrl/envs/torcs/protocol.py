@@ -1,10 +1,10 @@
 """Wire formats of the ``hybridscr`` robot: its binary lock-step protocol and SCR text.
 
 The binary protocol (used by :class:`~hybrid_torchrl.envs.torcs.TorcsEnv`) sends one
-little-endian :data:`OBS_STRUCT` per robot tick (every 0.02 s of simulated time, 0.022 s when TORCS's float sum of its
-0.002 s steps falls just short) and
-expects one :data:`ACT_STRUCT` back. The field order of an observation is
-:data:`OBSERVATION_FIELDS`, mirrored from ``robot/protocol.h``.
+little-endian observation packet (:data:`OBS_HEADER` then :data:`NUM_VALUES` float64) per robot
+tick and expects one :data:`ACT_STRUCT` packet back. A tick is 0.02 s of simulated time, or
+0.022 s when TORCS's float sum of its 0.002 s steps falls just short. The field order of an
+observation is :data:`OBSERVATION_FIELDS`, mirrored from ``robot/protocol.h``.
 
 SCR is the text protocol of the Simulated Car Racing championship (gym_torcs and snakeoil speak
 it); the helpers here are what a minimal SCR client needs.

@@ -113,11 +113,12 @@ def robot_xml(installation: TorcsInstallation, car: str, obstacle_car: str) -> s
     for index in range(MAX_OBSTACLES + 1):
         red, green, blue = _COLOURS[0 if index == 0 else 1]
         name = ROBOT_NAME if index == 0 else f"{ROBOT_NAME} parked {index}"
+        desc = "UDP-driven car" if index == 0 else "parked car"
         entries.append(
             f'      <section name="{index}">\n'
             f'        <attstr name="name" val="{name}"/>\n'
             '        <attstr name="team" val="hybrid-torchrl"/>\n'
-            f'        <attstr name="desc" val="{"UDP-driven car" if index == 0 else "parked car"}"/>\n'
+            f'        <attstr name="desc" val="{desc}"/>\n'
             '        <attstr name="author" val="hybrid-torchrl"/>\n'
             f'        <attstr name="car name" val="{car if index == 0 else obstacle_car}"/>\n'
             f'        <attnum name="race number" val="{index + 1}"/>\n'

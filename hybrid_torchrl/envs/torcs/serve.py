@@ -1,10 +1,10 @@
 """``hybrid-torchrl torcs serve``: a headless TORCS race whose car waits for an SCR client.
 
 It behaves as the SCR championship server: a client sends ``SCR(init a1 ... a19)`` to the UDP
-port and gets ``***identified***``, then one sensor string per robot tick (0.02 s of simulated time), each
-answered by an action string; ``(meta 1)`` restarts the race (``***restart***``, the client then
-identifies again) and ``***shutdown***`` ends it. The simulation waits for each answer, so it runs
-exactly as fast as the client.
+port and gets ``***identified***``, then one sensor string per robot tick (0.02 s of simulated
+time), each answered by an action string; ``(meta 1)`` restarts the race (``***restart***``, the
+client then identifies again) and ``***shutdown***`` ends it. The simulation waits for each
+answer, so it runs exactly as fast as the client.
 """
 
 from __future__ import annotations

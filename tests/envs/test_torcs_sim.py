@@ -412,6 +412,7 @@ def _wait_gone(pid: int, seconds: float) -> bool:
     return False
 
 
+@pytest.mark.slow  # a fresh Python imports torch: ~10 s on 2 cores
 def test_torcs_leaves_when_its_client_process_is_killed(installation, tmp_path):
     script = tmp_path / "client.py"
     script.write_text(
@@ -437,6 +438,7 @@ def test_torcs_leaves_when_its_client_process_is_killed(installation, tmp_path):
             shutil.rmtree(workdir, ignore_errors=True)  # the killed client could not
 
 
+@pytest.mark.slow  # a fresh Python imports torch: ~10 s on 2 cores
 def test_serve_command_and_interrupt(installation):
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))

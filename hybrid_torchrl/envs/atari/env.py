@@ -112,7 +112,8 @@ def make_gopher_env(
             )
         from hybrid_torchrl.envs.atari.single import AtariSingleEnv
 
-        env = AtariSingleEnv(GOPHER_ROM, **common)
+        # Seeding at construction loads the ROM once instead of twice.
+        return AtariSingleEnv(GOPHER_ROM, seed=seed, **common)
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -135,6 +135,8 @@ class AtariSingleEnv(EnvBase):
         sticky_actions: probability that the emulator repeats the previous action in a frame.
         full_action_space: use all 18 Atari actions instead of the game's minimal set.
         max_episode_steps: an episode is truncated after this many agent steps.
+        seed: seeds the emulator and the no-op draws now, sparing the second ROM load (about
+            0.3 s) that a later ``set_seed`` costs; ``None`` draws a seed.
 
     Attributes:
         ale: the ``ale_py.ALEInterface``; read its screen (``getScreenRGB``) or RAM (``getRAM``)
@@ -163,6 +165,7 @@ class AtariSingleEnv(EnvBase):
         sticky_actions: float = 0.0,
         full_action_space: bool = False,
         max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
+        seed: int | None = None,
     ) -> None:
         check_preprocessing_arguments(
             noop_max=noop_max,
@@ -189,7 +192,7 @@ class AtariSingleEnv(EnvBase):
         self.ale = ale_py.ALEInterface()
         self.ale.setLoggerMode(ale_py.LoggerMode.Error)
         self.ale.setFloat("repeat_action_probability", float(sticky_actions))
-        self._load(seed=None)
+        self._load(seed)
         self.action_set = (
             self.ale.getLegalActionSet() if full_action_space else self.ale.getMinimalActionSet()
         )

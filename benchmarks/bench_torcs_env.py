@@ -16,23 +16,23 @@ Figures (each the median of ``--repeats`` runs after one warm-up run, all in thi
 - ``reset_s`` (lower is better): a reset that starts the next race in the running TORCS against
   one that starts a new TORCS process (``options={"relaunch": True}``).
 
-Usage: ``python benchmarks/bench_torcs_env.py [--repeats 5] [--steps 2000]``
+Usage: ``python benchmarks/bench_torcs_env.py [--quick] [--repeats 5] [--steps 2000] [--threads 1]``
+(``--quick``: 2 repeats of 500 steps).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import statistics
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from common import emit, figure, note, setup_threads  # benchmarks/ is sys.path[0]
 from torchrl.data import Unbounded
 from torchrl.envs import GymWrapper, InitTracker, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
@@ -153,87 +153,86 @@ def torchrl_rate(env, steps: int) -> float:
     return td.shape[0] / wall
 
 
-def median_of(repeats: int, run: Callable[[], float]) -> float:
-    run()  # warm-up
-    return statistics.median(run() for _ in range(repeats))
+def timed_reset(env: TorcsEnv, options: dict | None) -> float:
+    start = time.perf_counter()
+    env.reset(options=options)
+    return time.perf_counter() - start
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--quick", action="store_true", help="2 repeats of 500 steps")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--steps", type=int, default=None, help="env steps per measured run")
+    parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
+    args.repeats = args.repeats or (2 if args.quick else 5)
+    args.steps = args.steps or (500 if args.quick else 2000)
+    setup_threads(args.threads)
     installation = require_torcs()
-    print(f"# threads: torch {torch.get_num_threads()}, cpu_count {os.cpu_count()}; track {TRACK}")
+    note(
+        f"track {TRACK}, {args.repeats} rounds of {args.steps} steps after 1 warm-up round; each "
+        "round runs every candidate and baseline in turn, figures are medians over rounds"
+    )
 
-    # Sanity check of the clock replay against the bridge's own tick count.
     seconds = args.steps * 0.021 + 5.0
     env = TorcsEnv(track=TRACK, max_episode_seconds=seconds)
-    try:
-        env_runs = [env_rate(env, args.steps) for _ in range(args.repeats + 1)][1:]
-        ticks, sim = env.raw.tick, env.raw["time"]
-        replay = robot_calls(sim)
-        if abs(replay - ticks) > 2:
-            raise RuntimeError(
-                f"clock replay says {replay} ticks in {sim} s, the robot counted {ticks}"
-            )
-        env_steps = statistics.median(r[0] for r in env_runs)
-        env_sim = statistics.median(r[1] for r in env_runs)
-
-        def timed_reset(options: dict | None) -> float:
-            start = time.perf_counter()
-            env.reset(options=options)
-            return time.perf_counter() - start
-
-        restart = median_of(args.repeats, lambda: timed_reset(None))
-        relaunch = median_of(args.repeats, lambda: timed_reset({"relaunch": True}))
-    finally:
-        env.close()
-
-    torchrl_env = make_torcs_env(track=TRACK, max_episode_seconds=seconds)
-    try:
-        torchrl_steps = median_of(args.repeats, lambda: torchrl_rate(torchrl_env, args.steps))
-    finally:
-        torchrl_env.close()
+    native = make_torcs_env(track=TRACK, max_episode_seconds=seconds)
     wrapped = TransformedEnv(
         GymWrapper(TorcsEnv(track=TRACK, max_episode_seconds=seconds)), InitTracker()
     )
     spec = {key: Unbounded(shape=(), dtype=torch.float64) for key in INFO_KEYS}
     wrapped.base_env.set_info_dict_reader(default_info_dict_reader(list(INFO_KEYS), spec=spec))
+    stock = {"5 stock robots": STOCK_ROBOTS, "1 stock robot (bt)": (("bt", 1),)}
+    samples: dict[str, list[float]] = {}
+
+    def keep(name: str, value: float, measured: bool) -> None:
+        if measured:
+            samples.setdefault(name, []).append(value)
+
     try:
-        wrapped_steps = median_of(args.repeats, lambda: torchrl_rate(wrapped, args.steps))
+        for round_index in range(1 + args.repeats):
+            measured = round_index > 0
+            steps, sim = env_rate(env, args.steps)
+            keep("env_steps", steps, measured)
+            keep("env_sim", sim, measured)
+            if round_index == 0:
+                # The clock replay used for the baselines must agree with the robot's count.
+                ticks, simulated = env.raw.tick, env.raw["time"]
+                if abs(robot_calls(simulated) - ticks) > 2:
+                    raise RuntimeError(
+                        f"clock replay says {robot_calls(simulated)} ticks in {simulated} s, "
+                        f"the robot counted {ticks}"
+                    )
+            for label, robots in stock.items():
+                steps, sim = stock_rate(installation, robots)
+                keep(f"{label} steps", steps, measured)
+                keep(f"{label} sim", sim, measured)
+            keep("native", torchrl_rate(native, args.steps), measured)
+            keep("wrapped", torchrl_rate(wrapped, args.steps), measured)
+            keep("restart", timed_reset(env, None), measured)
+            keep("relaunch", timed_reset(env, {"relaunch": True}), measured)
     finally:
+        env.close()
+        native.close()
         wrapped.close()
 
+    m = {name: statistics.median(values) for name, values in samples.items()}
     rows = []
-    for label, robots in (("5 stock robots", STOCK_ROBOTS), ("1 stock robot (bt)", (("bt", 1),))):
-        runs = [stock_rate(installation, robots) for _ in range(args.repeats + 1)][1:]
-        base_steps = statistics.median(r[0] for r in runs)
-        base_sim = statistics.median(r[1] for r in runs)
+    for label in stock:
         baseline = f"TORCS console race, {label}, robot steps/s"
-        rows.append(("env_steps_per_s", env_steps, baseline, base_steps))
-        rows.append(
-            ("sim_seconds_per_s", env_sim, f"TORCS console race, {label}, simulated s/s", base_sim)
-        )
+        rows.append(("env_steps_per_s", m["env_steps"], baseline, m[f"{label} steps"]))
+        baseline = f"TORCS console race, {label}, simulated s/s"
+        rows.append(("sim_seconds_per_s", m["env_sim"], baseline, m[f"{label} sim"]))
     generic = "GymWrapper+InitTracker+info reader, steps/s"
-    rows.append(("torchrl_steps_per_s", torchrl_steps, generic, wrapped_steps))
+    rows.append(("torchrl_steps_per_s", m["native"], generic, m["wrapped"]))
     rows.append(
-        ("torchrl_steps_per_s", torchrl_steps, "gymnasium TorcsEnv loop, steps/s", env_steps)
+        ("torchrl_steps_per_s", m["native"], "gymnasium TorcsEnv loop, steps/s", m["env_steps"])
     )
-    rows.append(("reset_s", restart, "reset by starting a new TORCS process, s", relaunch))
-    for metric, value, baseline, baseline_value in rows:
-        print(
-            json.dumps(
-                {
-                    "benchmark": "torcs_env",
-                    "metric": metric,
-                    "value": round(value, 4),
-                    "baseline": baseline,
-                    "baseline_value": round(baseline_value, 4),
-                    "ratio": round(value / baseline_value, 4),
-                }
-            )
-        )
+    rows.append(
+        ("reset_s", m["restart"], "reset by starting a new TORCS process, s", m["relaunch"])
+    )
+    emit([figure("torcs_env", *row) for row in rows])
 
 
 if __name__ == "__main__":

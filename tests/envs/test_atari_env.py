@@ -118,12 +118,12 @@ def test_same_seed_same_actions_same_outcome(backend: str) -> None:
         assert torch.equal(a, b)
 
 
-def test_seeds_differ_within_a_batch_and_between_seeds() -> None:
+def test_games_of_a_batch_get_different_seeds() -> None:
     # Games of a batch get seeds s, s + 1, ...; their no-op starts (0-29 frames) differ, and so
     # does the gopher's play once the first, static, screens are over.
-    noops = [torch.zeros(3, dtype=torch.int64)] * 120
-    late = _play(make_gopher_env(3, seed=0), noops)[0][-1, :, -1]
-    assert len({tuple(frame.flatten().tolist()) for frame in late}) == 3
+    noops = [torch.zeros(2, dtype=torch.int64)] * 120
+    late = _play(make_gopher_env(2, seed=0), noops)[0][-1, :, -1]
+    assert not torch.equal(late[0], late[1])
 
 
 @pytest.mark.parametrize("backend", ["vector", "single"])

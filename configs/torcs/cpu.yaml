@@ -1,10 +1,11 @@
 # Sized for a few CPU cores (measured on a shared 2-core machine: see the report's timings).
 # What differs from the paper, and why:
-# - one agent step is 5 simulator ticks (0.1 s): 10x fewer decisions per lap, so DDPG learns
-#   to drive in ~1e5 steps instead of millions (the proxy then reacts after 1 step = 0.1 s);
+# - one agent step is 5 simulator ticks (0.1 s): 5x fewer decisions per lap and a 5x shorter
+#   credit-assignment horizon for DDPG (the proxy then reacts after 1 step = 0.1 s);
 # - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
-# - 40 + 40 demonstration episodes, GAIL / hybrid for 1.5e5 steps each.
+# - DDPG for 2e5 steps instead of 1e7; 40 + 40 demonstration episodes; GAIL / hybrid for
+#   1.5e5 steps each instead of 5e6.
 defaults:
   - base
   - _self_
@@ -17,7 +18,7 @@ data:
   human_episodes: 40
   rl_expert_episodes: 40
 ddpg:
-  total_frames: 150000
+  total_frames: 200000
   epoch_cycles: 10
   train_steps: 50
   actor_lr: 1.0e-4

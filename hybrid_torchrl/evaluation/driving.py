@@ -3,8 +3,9 @@
 One row per agent (the human(-proxy), DDPG, GAIL, hybrid) over its evaluation episodes
 (``rollouts/<agent>/``):
 
-* driving: distance raced (mean, std), laps completed, mean speed (km/h), collisions (steps at
-  which the car's damage rose) and off-track events (times the car left the track,
+* driving: distance raced (mean, std), laps completed, mean speed (km/h), collisions (the env's
+  counter of simulator ticks at which the car's damage rose: a car pushing against an obstacle
+  counts every tick) and off-track events (times the car left the track,
   ``|trackPos| > 1``), all read from the env's per-step info entries stored in the rollouts;
 * human-likeness against the human(-proxy) data: ``action_mse`` of the agent's action on held-out
   human(-proxy) states (GAIL and the hybrid: their median action ``tanh(loc)``),
@@ -488,7 +489,9 @@ def _markdown(
         f"{env.obstacles} parked car(s); GAIL and the hybrid "
         + ("sample their actions" if config.evaluation.stochastic else "take tanh(loc)")
         + ", DDPG drives its deterministic actor (TORCS has no randomness of its own, so its "
-        "episodes can repeat exactly).",
+        "episodes can repeat exactly). Collisions: simulator ticks at which the car's damage "
+        "rose (pushing against a parked car counts every tick); off-track events: times the car "
+        "left the track.",
         "",
         "## Human-likeness",
         "",

@@ -17,12 +17,13 @@ contenders, and each figure is the median of ``--repeats`` rounds after one warm
   together; its network ends with a sigmoid, since GAILLoss applies ``BCELoss`` to
   probabilities).
 
-Higher is better for all. Goals: at most 10% overhead against plain PyTorch (ratio >= 0.909), and
+Rates are per second of wall time, or with ``--clock cpu`` per second of this process's CPU time
+(steadier while other processes load the machine). Higher is better for all. Goals: at most 10% overhead against plain PyTorch (ratio >= 0.909), and
 at least as fast as torchrl's GAILLoss (ratio >= 1). A loss that misses a goal is profiled and its
 dominant functions printed (``--profile``: always).
 
-Usage: ``python benchmarks/bench_losses.py [--quick] [--iters 50] [--repeats 5] [--threads 1]
-[--nets mlp cnn]``
+Usage: ``python benchmarks/bench_losses.py [--quick] [--iters 20] [--cnn-iters 1] [--repeats 25]
+[--threads 1] [--nets mlp cnn] [--profile]``
 """
 
 from __future__ import annotations
@@ -221,22 +222,35 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--nets", nargs="+", default=["mlp", "cnn"], choices=["mlp", "cnn"])
     parser.add_argument("--profile", action="store_true", help="profile even if goals are met")
+    parser.add_argument(
+        "--clock",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="wall time, or this process's CPU time (steadier on a busy shared machine)",
+    )
     args = parser.parse_args(argv)
-    iters = args.iters or (50 if args.quick else 200)
-    cnn_iters = args.cnn_iters or (3 if args.quick else 10)
-    repeats = args.repeats or (3 if args.quick else 7)
+    # Short rounds, many of them: a burst of load from another process then hits one round of
+    # each contender rather than a whole contender.
+    iters = args.iters or (10 if args.quick else 20)
+    cnn_iters = args.cnn_iters or 1
+    repeats = args.repeats or (9 if args.quick else 25)
     for name, value in (("iters", iters), ("cnn-iters", cnn_iters), ("repeats", repeats)):
         if value < 1:
             parser.error(f"--{name} must be >= 1, got {value}")
 
     setup_threads(args.threads)
-    note(f"updates per round: {iters} (MLP), {cnn_iters} (CNN); median of {repeats} rounds")
+    note(
+        f"updates per round: {iters} (MLP), {cnn_iters} (CNN); median of {repeats} rounds; "
+        f"{args.clock} clock"
+    )
     figures = []
     for net_kind in args.nets:
         count = cnn_iters if net_kind == "cnn" else iters
         steps = distill_contenders(net_kind, batch=32)
         times = interleaved_times(
-            {name: repeat_updates(step, count) for name, step in steps.items()}, repeats=repeats
+            {name: repeat_updates(step, count) for name, step in steps.items()},
+            repeats=repeats,
+            clock=args.clock,
         )
         rate, plain = count / times["loss"], count / times["plain"]
         figures.append(
@@ -250,7 +264,9 @@ def main(argv: list[str] | None = None) -> None:
 
     steps = gail_contenders()
     times = interleaved_times(
-        {name: repeat_updates(step, iters) for name, step in steps.items()}, repeats=repeats
+        {name: repeat_updates(step, iters) for name, step in steps.items()},
+        repeats=repeats,
+        clock=args.clock,
     )
     mixed, plain, gail = (iters / times[name] for name in ("mixed", "plain", "gail"))
     figures.append(figure(BENCHMARK, "mixed_gail_updates_per_s", mixed, PLAIN, plain))

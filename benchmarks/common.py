@@ -25,6 +25,8 @@ from collections.abc import Callable, Mapping
 
 import torch
 
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+
 
 def setup_threads(threads: int) -> int:
     """Sets torch's intra-op threads (``threads >= 1``), prints the setting and returns it."""
@@ -50,29 +52,37 @@ def interleaved_times(
     repeats: int,
     warmup: int = 1,
     setups: Mapping[str, Callable[[], object]] | None = None,
+    clock: str = "wall",
 ) -> dict[str, float]:
-    """Median wall time of each callable, calling them in turn ``warmup + repeats`` times.
+    """Median time of each callable, calling them in turn ``warmup + repeats`` times.
 
     Args:
         runs: name -> a callable doing one measured unit of work.
         repeats: measured rounds (>= 1); the median is over these.
         warmup: rounds run first and not measured.
         setups: name -> a callable run, untimed, before each call of that name's run.
+        clock: ``"wall"`` (``time.perf_counter``) or ``"cpu"`` (``time.process_time``: the CPU
+            time of this process, all its threads; on a machine shared with busy processes it
+            leaves out the time spent waiting for a core, so single-threaded work compares more
+            steadily).
 
     Returns:
         name -> median seconds per call.
     """
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {sorted(CLOCKS)}, got {clock!r}")
+    timer = CLOCKS[clock]
     setups = setups or {}
     times: dict[str, list[float]] = {name: [] for name in runs}
     for round_index in range(warmup + repeats):
         for name, run in runs.items():
             if name in setups:
                 setups[name]()
-            start = time.perf_counter()
+            start = timer()
             run()
-            elapsed = time.perf_counter() - start
+            elapsed = timer() - start
             if round_index >= warmup:
                 times[name].append(elapsed)
     return {name: statistics.median(values) for name, values in times.items()}

@@ -15,6 +15,10 @@ data:
   human_frames: 16000      # paper: 16,000 frames per expert
   rl_expert_frames: 16000
   record_envs: 16
+collector:                # how the DQN teacher collects: single | multiprocess | ray
+  backend: single
+  num_workers: 1
+  sync: true
 dqn:
   total_frames: 8000000
   lr: 1.0e-6

@@ -18,6 +18,10 @@ data:
   human_frames: 55000     # paper: 55,000 frames per expert
   rl_expert_frames: 55000
   record_envs: 8
+collector:                # how the DQN teacher collects: single | multiprocess | ray
+  backend: single
+  num_workers: 1
+  sync: true
 dqn:
   total_frames: 10010000
   lr: 1.0e-4

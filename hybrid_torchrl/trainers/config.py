@@ -15,6 +15,7 @@ from typing import Any
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.trainers.ddpg import DDPGConfig
 from hybrid_torchrl.trainers.dqn import DQNConfig
 from hybrid_torchrl.trainers.gail import GAILConfig
@@ -85,6 +86,7 @@ class DiscreteRunConfig:
     needs_gpu: bool = False
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
@@ -95,6 +97,11 @@ class DiscreteRunConfig:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
         if self.device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {self.device!r}")
+        if self.dqn.num_envs % self.collector.num_workers:
+            raise ValueError(
+                f"dqn.num_envs ({self.dqn.num_envs}) must be a multiple of collector.num_workers "
+                f"({self.collector.num_workers}): each worker steps an equal share"
+            )
         needed = self.student.train_size + self.student.test_size
         for name in ("human_frames", "rl_expert_frames"):
             if getattr(self.data, name) < needed:

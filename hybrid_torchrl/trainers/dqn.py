@@ -9,11 +9,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
@@ -21,6 +21,7 @@ from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
+from hybrid_torchrl.collectors import CollectorConfig, make_collector
 from hybrid_torchrl.modules import DiscretePolicyNet
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 from hybrid_torchrl.trainers.hooks import ScoreHook
@@ -100,6 +101,7 @@ def train_dqn(
     device: str | torch.device = "cpu",
     logger: Logger | None = None,
     progress: bool = True,
+    collector_config: CollectorConfig | None = None,
 ) -> QValueActor:
     """Trains a DQN teacher and returns its greedy Q-value actor.
 
@@ -114,6 +116,10 @@ def train_dqn(
         device: device of the networks and of the env's tensors.
         logger: a torchrl logger for ``train/score/*`` and ``train/loss``.
         progress: show a progress bar.
+        collector_config: the collection backend (single process by default; for
+            ``multiprocess`` and ``ray`` ``make_env`` must be picklable, e.g. a
+            ``functools.partial`` of a module-level function, and ``num_envs`` divisible by
+            the number of workers).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -123,7 +129,8 @@ def train_dqn(
     env = make_env(config.num_envs, seed)
     actor = make_q_network(env, config.obs_key, config.hidden).to(device)
     exploration = EGreedyModule(
-        env.action_spec,
+        # Unbatched: the same module acts in worker processes that step fewer envs.
+        env.action_spec_unbatched,
         eps_init=config.eps_start,
         eps_end=config.eps_end,
         annealing_num_steps=config.eps_frames,
@@ -148,9 +155,15 @@ def train_dqn(
     remaining = config.total_frames - frames_done
     if remaining > 0:
         # collector and replay buffer
-        collector = Collector(
-            env,
+        backend = collector_config or CollectorConfig()
+        # Each worker steps its share of the envs; "single" steps them all in this process.
+        worker_envs = partial(make_env, config.num_envs // backend.num_workers, seed)
+        collector = make_collector(
+            env if backend.backend == "single" else worker_envs,
             policy,
+            backend=backend.backend,
+            num_workers=backend.num_workers,
+            sync=backend.sync,
             frames_per_batch=config.frames_per_batch,
             total_frames=remaining,
             device=device,

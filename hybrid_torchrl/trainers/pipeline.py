@@ -125,8 +125,8 @@ def run_discrete(
     stage("human", record_human)
 
     # 2. the DQN teacher
-    def make_env(num_envs: int, env_seed: int) -> EnvBase:
-        return task.make_env(num_envs, env_seed, device)
+    # A partial, not a closure: multi-process collectors pickle it into their workers.
+    make_env = partial(task.make_env, device=device)
 
     stage(
         "teacher",
@@ -138,6 +138,7 @@ def run_discrete(
             device=device,
             logger=logger,
             progress=progress,
+            collector_config=config.collector,
         ),
     )
     probe_env = make_env(1, seed)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 from pathlib import Path
 
 from hybrid_torchrl.trainers.config import PROFILES, load_config
@@ -11,8 +12,28 @@ from hybrid_torchrl.trainers.continuous import ContinuousTask, run_continuous
 from hybrid_torchrl.trainers.pipeline import DiscreteTask, run_discrete
 
 
+def _apple_env(num_envs: int, seed: int, device: str, *, frame_stack: int, frame_size: int, game):
+    from hybrid_torchrl.envs.apple import make_apple_env
+
+    return make_apple_env(
+        num_envs,
+        obs_type="pixels",
+        frame_stack=frame_stack,
+        frame_size=frame_size,
+        config=game,
+        device=device,
+        seed=seed,
+    )
+
+
+def _gopher_env(num_envs: int, seed: int, device: str, **options):
+    from hybrid_torchrl.envs.atari import make_gopher_env
+
+    return make_gopher_env(num_envs, device=device, seed=seed, **options)
+
+
 def apple_task(config) -> DiscreteTask:
-    from hybrid_torchrl.envs.apple import NUM_ACTIONS, AppleGameConfig, make_apple_env
+    from hybrid_torchrl.envs.apple import NUM_ACTIONS, AppleGameConfig
     from hybrid_torchrl.envs.apple.proxy import AppleHumanProxy
 
     try:
@@ -20,17 +41,13 @@ def apple_task(config) -> DiscreteTask:
     except TypeError as error:
         raise ValueError(f"env.game: {error}") from error
 
-    def make_env(num_envs: int, seed: int, device: str):
-        return make_apple_env(
-            num_envs,
-            obs_type="pixels",
-            frame_stack=config.env.frame_stack,
-            frame_size=config.env.frame_size,
-            config=game,
-            device=device,
-            seed=seed,
-        )
-
+    # Partials of module-level functions, not closures: multi-process collectors pickle them.
+    make_env = partial(
+        _apple_env,
+        frame_stack=config.env.frame_stack,
+        frame_size=config.env.frame_size,
+        game=game,
+    )
     return DiscreteTask(
         name="apple",
         env_id="HybridTorchRL/AppleGame-v0",
@@ -53,15 +70,11 @@ def gopher_task(config) -> DiscreteTask:
             f"env.frame_size must be 84 for Gopher (ale-py's resize), got {config.env.frame_size}"
         )
     options = dict(config.env.game)
-
-    def make_env(num_envs: int, seed: int, device: str):
-        try:
-            return make_gopher_env(
-                num_envs, frame_stack=config.env.frame_stack, device=device, seed=seed, **options
-            )
-        except TypeError as error:
-            raise ValueError(f"env.game: {error}") from error
-
+    try:  # a bad option fails here, at start
+        make_gopher_env(1, frame_stack=config.env.frame_stack, **options).close()
+    except TypeError as error:
+        raise ValueError(f"env.game: {error}") from error
+    make_env = partial(_gopher_env, frame_stack=config.env.frame_stack, **options)
     return DiscreteTask(
         name="gopher",
         env_id=GOPHER_ENV_ID,

@@ -26,7 +26,7 @@ from torchrl.envs import (
     TransformedEnv,
     set_exploration_type,
 )
-from torchrl.envs.transforms import ActionScaling
+from torchrl.envs.transforms import ActionScaling, ObservationNorm
 
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.data.writer import REQUIRED_KEYS
@@ -43,15 +43,29 @@ def _one_thread():
     torch.set_num_threads(threads)
 
 
+MAX_SPEED = 8.0
+"""Pendulum-v1's largest angular velocity; the env below divides the velocity feature by it."""
+
+
 def make_pendulum(num_envs: int, seed: int, device: str | torch.device = "cpu") -> EnvBase:
-    """Pendulum-v1 as ``num_envs`` synchronous copies; torque [-2, 2] rescaled to [-1, 1]."""
+    """Pendulum-v1 as ``num_envs`` synchronous copies; torque [-2, 2] rescaled to [-1, 1] and
+    the angular velocity to [-1, 1] (as the TORCS features come pre-scaled)."""
     vector = gym.make_vec(
         "Pendulum-v1",
         num_envs=num_envs,
         vectorization_mode="sync",
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
     )
-    transforms = Compose(DoubleToFloat(), ActionScaling())
+    transforms = Compose(
+        DoubleToFloat(),
+        ActionScaling(),
+        ObservationNorm(
+            loc=torch.zeros(3),
+            scale=torch.tensor([1.0, 1.0, MAX_SPEED]),
+            in_keys=["observation"],
+            standard_normal=True,
+        ),
+    )
     env = GymWrapper(vector, device=device)
     # torchrl wraps a vector env in a TransformedEnv of its own: extend that one.
     env = (
@@ -72,7 +86,7 @@ def swing_up(
     ``thdot**2 / 6 + 5 cos(th) - 5``, and torque ``u`` changes it at the rate ``u * thdot``.
     """
     obs = td["observation"]
-    cos, sin, velocity = obs[..., 0], obs[..., 1], obs[..., 2]
+    cos, sin, velocity = obs[..., 0], obs[..., 1], obs[..., 2] * MAX_SPEED
     theta = torch.atan2(sin, cos)
     energy = velocity**2 / 6 + 5 * cos
     direction = torch.where(velocity >= 0, 1.0, -1.0)
@@ -155,7 +169,7 @@ def small_config(**overrides) -> GAILConfig:
 def pendulum_reward(observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """Pendulum-v1's reward from the pre-step observation and the [-1, 1] action."""
     theta = torch.atan2(observation[..., 1], observation[..., 0])
-    velocity = observation[..., 2]
+    velocity = observation[..., 2] * MAX_SPEED
     torque = 2 * action[..., 0]
     return -(theta**2 + 0.1 * velocity**2 + 0.001 * torque**2)
 
@@ -358,8 +372,9 @@ def test_interrupted_run_resumes_and_refuses_another_alpha(experts, tmp_path: Pa
 
 @pytest.mark.slow
 def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
-    # Measured on this machine (seed 0): random about -1130, the last training episodes about
-    # -700 to -830 and the deterministic policy about -480 after 30,720 frames.
+    # Measured on this machine (seed 0): random -1203, the last training episodes -468 and the
+    # deterministic policy -237 after 30,720 frames. Other seeds (alpha 0.5) also got under
+    # -600; the margins below leave room for that spread.
     config = GAILConfig(
         total_frames=30_720,
         num_envs=8,
@@ -367,11 +382,13 @@ def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
         g_step=1,
         d_step=1,
         ppo_epochs=10,
-        minibatch_size=256,
-        policy_lr=3e-3,
+        minibatch_size=128,
+        policy_lr=2e-3,
         d_lr=1e-3,
-        gamma=0.99,
-        gae_lambda=0.95,
+        # A short horizon: the discriminator's reward is dense (it scores every action), and
+        # Pendulum's long-horizon credit assignment is what makes PPO slow on it.
+        gamma=0.9,
+        gae_lambda=0.9,
         policy_hidden=[64, 64],
         adversary_hidden=64,
         checkpoint_every=1_000_000,

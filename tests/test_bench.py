@@ -19,6 +19,7 @@ def test_available_benchmarks_are_the_bench_scripts():
         assert script.name == f"bench_{name}.py" and script.is_file()
 
 
+@pytest.mark.slow  # a fresh Python process importing torch and torchrl
 def test_bench_cli_runs_a_quick_benchmark_and_writes_csv_and_markdown(tmp_path, capsys):
     out = tmp_path / "results"
     code = main(["bench", "dataset", "--quick", "--out", str(out), f"--script-args={TINY_DATASET}"])

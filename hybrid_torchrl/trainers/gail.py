@@ -67,6 +67,8 @@ _OBS_KEY = "observation"
 _ACTION_KEY = "action"
 _PAIR_KEYS = (_OBS_KEY, _ACTION_KEY)
 _ENV_REWARD_KEY = ("next", "env_reward")
+# ClipPPOLoss outputs that are not losses but tell whether the policy steps stay small.
+_PPO_DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 _CHECKPOINT = "checkpoint.pt"
 _POLICY_FILE = "policy.pt"
 _CONFIG_FILE = "config.json"
@@ -282,7 +284,8 @@ def train_gail(
 
     Logs, with the frame count as step: ``train/score/*`` (the env's reward, never the
     discriminator's), ``train/disc_reward`` (mean reward PPO saw), ``train/loss_objective``,
-    ``train/loss_critic`` (and ``train/loss_entropy``) per batch, ``disc/*`` (through
+    ``train/loss_critic`` (and ``train/loss_entropy``), ``train/kl_approx``,
+    ``train/clip_fraction`` and ``train/entropy`` (when ClipPPOLoss reports them) per batch, ``disc/*`` (through
     :class:`~hybrid_torchrl.trainers.hooks.DiscriminatorAccuracyHook`: accuracies per source,
     mean D per source, entropy, loss) per discriminator step and ``train/fps`` at the end.
 
@@ -463,8 +466,11 @@ def train_gail(
                     if config.max_grad_norm is not None:
                         torch.nn.utils.clip_grad_norm_(ppo_loss.parameters(), config.max_grad_norm)
                     policy_optimizer.step()
-                    for k in terms:
-                        totals[k] = totals.get(k, 0.0) + losses[k].item()
+                    for k in (*terms, *_PPO_DIAGNOSTICS):
+                        if k in losses.keys():
+                            totals[k] = (
+                                totals.get(k, 0.0) + losses[k].detach().float().mean().item()
+                            )
             steps = config.ppo_epochs * minibatches
             _log(logger, {f"train/{k}": v / steps for k, v in totals.items()}, frames_done)
             _log(

@@ -317,6 +317,8 @@ def test_one_source_is_enough_at_the_ends_of_alpha(
     names = logger.names()
     assert {"disc/acc", "disc/acc_policy", f"disc/acc_{given}", "disc/entropy"} <= names
     assert f"disc/acc_{absent}" not in names
+    assert {"train/loss_objective", "train/loss_critic", "train/kl_approx"} <= names
+    assert "train/loss_entropy" not in names  # Baselines' policy entropy coefficient is 0
     assert len(logger.values("disc/acc")) == 2  # g_step 1: one discriminator step per batch
     assert all(0 <= v <= 1 for _, v in logger.values("disc/acc"))
     run = json.loads((tmp_path / "imitation.json").read_text())

@@ -563,3 +563,18 @@ def test_car_is_selectable(installation):
     assert fuel["p406"] == pytest.approx(50.0, abs=0.5)
     with pytest.raises(ValueError, match="unknown TORCS car 'tractor'"):
         TorcsEnv(car="tractor")
+
+
+def test_idle_env_keeps_its_torcs_unless_a_robot_timeout_is_set(installation):
+    patient, strict = TorcsEnv(max_episode_seconds=5.0), TorcsEnv(robot_timeout=1.0)
+    try:
+        patient.reset()
+        strict.reset()
+        time.sleep(2.0)  # a learner busy between two steps
+        _, _, _, truncated, info = patient.step(np.array([0.0, 1.0]))
+        assert not truncated and info["bridge_error"] == 0.0
+        _, _, _, truncated, info = strict.step(np.array([0.0, 1.0]))
+        assert truncated and info["bridge_error"] == 1.0  # its robot gave up after 1 s
+    finally:
+        patient.close()
+        strict.close()

@@ -141,7 +141,9 @@ class TorcsEnv(gym.Env):
             ``info["bridge_error"] == 1`` and the next reset starts a new TORCS; ``"raise"``:
             step raises :class:`TorcsBridgeError` (the next reset still recovers).
         gui: run TORCS's 3D interface (needs ``$DISPLAY``; a person starts the race in its menu).
-        robot_timeout: seconds the robot waits for an action before TORCS leaves by itself.
+        robot_timeout: seconds the robot waits for an action before TORCS leaves by itself;
+            None (the default): it waits as long as this process lives, so an env may sit idle
+            while a learner trains (a TORCS whose client process died leaves within a second).
 
     Raises:
         TorcsNotInstalledError: TORCS or the robot is missing (run
@@ -170,7 +172,7 @@ class TorcsEnv(gym.Env):
         start_timeout: float = 60.0,
         on_bridge_error: str = "truncate",
         gui: bool = False,
-        robot_timeout: float = 30.0,
+        robot_timeout: float | None = None,
     ) -> None:
         super().__init__()
         if not max_episode_seconds > 0:
@@ -195,7 +197,7 @@ class TorcsEnv(gym.Env):
         for name, value in (
             ("step_timeout", step_timeout),
             ("start_timeout", start_timeout),
-            ("robot_timeout", robot_timeout),
+            ("robot_timeout", 1.0 if robot_timeout is None else robot_timeout),
         ):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0 seconds, got {value!r}")
@@ -219,7 +221,7 @@ class TorcsEnv(gym.Env):
         self.start_timeout = float(start_timeout)
         self.on_bridge_error = on_bridge_error
         self.gui = gui
-        self.robot_timeout = float(robot_timeout)
+        self.robot_timeout = None if robot_timeout is None else float(robot_timeout)
         self.resend_interval = 0.25
 
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBSERVATION_DIM,), np.float32)
@@ -379,7 +381,7 @@ class TorcsEnv(gym.Env):
                 "HYBRID_TORCS_MODE": "binary",
                 "HYBRID_TORCS_HOST": self._link.host,
                 "HYBRID_TORCS_PORT": str(self._link.port),
-                "HYBRID_TORCS_TIMEOUT": str(self.robot_timeout),
+                "HYBRID_TORCS_TIMEOUT": str(self.robot_timeout or 0),
                 "HYBRID_TORCS_ANGLES": ",".join(f"{a:g}" for a in self.rangefinder_angles),
             },
             gui=self.gui,

@@ -239,7 +239,6 @@ def play(args: argparse.Namespace) -> int:
         gui=True,
         start_timeout=3600.0,
         step_timeout=600.0,
-        robot_timeout=3600.0,
     )
     devices = KeyboardGamepadInput()
     writer = None

@@ -9,8 +9,9 @@
 //   HYBRID_TORCS_MODE     "binary" (default) or "scr"
 //   HYBRID_TORCS_HOST     address to bind (scr) / of the client (binary); default 127.0.0.1
 //   HYBRID_TORCS_PORT     scr: port to listen on (default 3001); binary: the client's port
-//   HYBRID_TORCS_TIMEOUT  seconds to wait for a client answer (binary: then quit TORCS;
-//                         scr: then keep the last action, as the SCR server does)
+//   HYBRID_TORCS_TIMEOUT  seconds to wait for a client answer (binary: then quit TORCS, 0 =
+//                         wait while the client's process lives; scr: then keep the last
+//                         action, as the SCR server does)
 //   HYBRID_TORCS_ANGLES   binary mode: 19 comma-separated rangefinder angles in degrees
 //   HYBRID_TORCS_SELFTEST N: compare the rangefinders with a march along each ray at N places
 //                         of the track, print the result and leave (tests use it)
@@ -106,7 +107,7 @@ void load_config(Bridge *b) {
     b->mode = strcmp(env_or("HYBRID_TORCS_MODE", "binary"), "scr") == 0 ? MODE_SCR : MODE_BINARY;
     b->host = env_or("HYBRID_TORCS_HOST", "127.0.0.1");
     b->port = atoi(env_or("HYBRID_TORCS_PORT", "3001"));
-    b->timeout = atof(env_or("HYBRID_TORCS_TIMEOUT", b->mode == MODE_SCR ? "10" : "30"));
+    b->timeout = atof(env_or("HYBRID_TORCS_TIMEOUT", b->mode == MODE_SCR ? "10" : "0"));
     b->parent = atol(env_or("HYBRID_TORCS_PARENT", "0"));
     for (int i = 0; i < kTrackSensors; ++i) b->angles_deg[i] = kDefaultAngles[i];
     const char *angles = getenv("HYBRID_TORCS_ANGLES");
@@ -324,10 +325,12 @@ uint32_t exchange_binary(Bridge *b, const Observation &obs, uint32_t flags) {
     memcpy(pkt.values, obs.values, sizeof(pkt.values));
     send_to_peer(b, &pkt, sizeof(pkt));
     if (flags & kFlagCarOut) return kCmdRestart;  // nothing more to drive
+    // Timeout 0: wait as long as the client's process lives (it may be busy learning).
+    bool forever = b->timeout <= 0;
     double deadline = now_seconds() + b->timeout;
     char buf[2048];
     for (;;) {
-        double left = deadline - now_seconds();
+        double left = forever ? 1.0 : deadline - now_seconds();
         if (left <= 0) {
             fprintf(stderr, "hybridscr: no answer from the client for %.1f s, leaving TORCS\n",
                     b->timeout);

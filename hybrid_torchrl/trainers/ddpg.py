@@ -55,10 +55,12 @@ __all__ = [
     "DDPGConfig",
     "ContinuousEnvFactory",
     "check_continuous_env",
+    "deterministic",
     "load_ddpg_actor",
     "make_ddpg_actor",
     "make_ddpg_critic",
     "train_ddpg",
+    "with_training_transforms",
 ]
 
 ContinuousEnvFactory = Callable[[int, int, "str | torch.device"], EnvBase]

@@ -5,7 +5,7 @@ env:
   track: g-track-1      # `hybrid-torchrl torcs tracks` lists the installed ones
   car: car1-trb1
   obstacles: 0          # parked cars ahead on the track (0-9): the paper's stationary bots
-  obstacle_spacing: 100.0
+  obstacle_spacing: 80.0
   max_episode_seconds: 60.0   # the paper's recordings: 60-s episodes
   action_repeat: 1      # simulator ticks (~0.021 s) per agent step
   offtrack_seconds: 0.5 # null: never end an episode for leaving the track

@@ -120,7 +120,7 @@ class TorcsEnvConfig:
     car: str = "car1-trb1"
     obstacles: int = 0
     """Parked cars standing on the track ahead of the car (0-9): the paper's stationary bots."""
-    obstacle_spacing: float = 100.0
+    obstacle_spacing: float = 80.0
     max_episode_seconds: float = 60.0
     """Simulated seconds per episode while recording and training (the paper's 60 s)."""
     action_repeat: int = 1

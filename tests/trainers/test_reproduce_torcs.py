@@ -219,18 +219,18 @@ def _episode(steps: int, *, info: bool = False, offtrack_at: tuple[int, ...] = (
     return td
 
 
-def test_episode_stats_from_info_entries_and_from_a_person_s_recording(tmp_path):
+def test_episode_stats_from_info_entries_and_from_observations_only(tmp_path):
     with ExpertDataset.writer(tmp_path / "agent", source="agent", env_id=ENV_ID) as writer:
         writer.add_episode(_episode(10, info=True))
     stats = episode_stats(ExpertDataset.open(tmp_path / "agent"))
     assert stats == [
         {"distance": 20.0, "laps": 0.0, "speed": 50.0, "collisions": 3.0, "offtrack": 1.0}
     ]
-    # A person's recording holds observations and rewards only.
-    with ExpertDataset.writer(tmp_path / "person", source="human", env_id=ENV_ID) as writer:
+    # Recordings of `play torcs` hold observations and rewards only (no info entries).
+    with ExpertDataset.writer(tmp_path / "observed", source="human_proxy", env_id=ENV_ID) as writer:
         writer.add_episode(_episode(10, offtrack_at=(2, 3, 7)))
         writer.add_episode(_episode(4))
-    stats = episode_stats(ExpertDataset.open(tmp_path / "person"))
+    stats = episode_stats(ExpertDataset.open(tmp_path / "observed"))
     assert stats[0]["distance"] == 10.0 and stats[1]["distance"] == 4.0
     assert stats[0]["laps"] is None and stats[0]["collisions"] is None
     assert stats[0]["offtrack"] == 2.0  # steps 2-3 are one excursion, step 7 another

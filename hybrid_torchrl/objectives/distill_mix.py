@@ -161,16 +161,23 @@ class DistillMixLoss(LossModule):
             "entropy",
         ]
 
-    def _student_logits(self, group: TensorDictBase, group_name: NestedKey) -> torch.Tensor:
+    def _student_logits(self, groups: dict[NestedKey, TensorDictBase]) -> list[torch.Tensor]:
+        """The student's logits on every group, from one forward pass over all their states."""
+        in_keys = self.student_network.in_keys
+        for name, group in groups.items():
+            for key in in_keys:
+                require(group, key, group_name=name, loss_name=_NAME)
+        sizes = [group.batch_size[0] for group in groups.values()]
+        states = torch.cat([group.select(*in_keys) for group in groups.values()], 0)
         with self.student_network_params.to_module(self.student_network):
-            out = self.student_network(group.select(*self.student_network.in_keys, strict=False))
-        logits = require(out, self.tensor_keys.logits, group_name=group_name, loss_name=_NAME)
-        if logits.ndim != 2 or logits.shape[0] != group.batch_size[0]:
+            out = self.student_network(states)
+        logits = require(out, self.tensor_keys.logits, group_name="student output", loss_name=_NAME)
+        if logits.ndim != 2 or logits.shape[0] != sum(sizes):
             raise ValueError(
                 f"{_NAME}: the student's {self.tensor_keys.logits!r} must have shape "
-                f"[B, n_actions] with B={group.batch_size[0]}, got {tuple(logits.shape)}"
+                f"[B, n_actions] with B={sum(sizes)}, got {tuple(logits.shape)}"
             )
-        return logits
+        return list(logits.split(sizes))
 
     def _teacher_values(self, group: TensorDictBase, n_actions: int) -> torch.Tensor:
         key = self.tensor_keys.teacher_action_value
@@ -219,11 +226,16 @@ class DistillMixLoss(LossModule):
                 f"{_NAME}: the input holds neither {keys.rl_expert!r} nor {keys.human!r}"
             )
         out: dict[str, torch.Tensor] = {}
-        entropies = []
-        zero = None
+        groups = {
+            k: g
+            for k, g in ((keys.rl_expert, rl_group), (keys.human, human_group))
+            if g is not None
+        }
+        all_logits = self._student_logits(groups)
+        by_group = dict(zip(groups, all_logits, strict=True))
 
         if rl_group is not None:
-            logits = self._student_logits(rl_group, keys.rl_expert)
+            logits = by_group[keys.rl_expert]
             teacher_probs = fn.temperature_softmax(
                 self._teacher_values(rl_group, logits.shape[-1]), self.temperature
             )
@@ -233,22 +245,19 @@ class DistillMixLoss(LossModule):
             out["teacher_agreement"] = (
                 (logits.argmax(-1) == teacher_probs.argmax(-1)).float().mean().detach()
             )
-            entropies.append(fn.categorical_entropy(logits.detach()))
-            zero = logits.new_zeros(())
 
         if human_group is not None:
-            logits = self._student_logits(human_group, keys.human)
+            logits = by_group[keys.human]
             actions = self._human_actions(human_group, logits.shape[-1])
             ce = fn.hard_cross_entropy(logits, actions)
             out["loss_imitation"] = (1 - self.alpha) * reduce(ce, self.reduction)
             out["ce_imitation"] = ce.detach().mean()
             out["human_accuracy"] = (logits.argmax(-1) == actions).float().mean().detach()
-            entropies.append(fn.categorical_entropy(logits.detach()))
-            zero = logits.new_zeros(())
 
+        zero = all_logits[0].new_zeros(())
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
         # keys always exist for loggers and for torchrl's sum over "loss*" entries.
         out.setdefault("loss_distill", zero)
         out.setdefault("loss_imitation", zero)
-        out["entropy"] = torch.cat(entropies).mean()
+        out["entropy"] = fn.categorical_entropy(torch.cat(all_logits).detach()).mean()
         return TensorDict(out, batch_size=[])

@@ -80,9 +80,11 @@ def bce_with_logits(logits: torch.Tensor, target: float) -> torch.Tensor:
     Returns:
         The same shape as ``logits``.
     """
-    return F.binary_cross_entropy_with_logits(
-        logits, torch.full_like(logits, target), reduction="none"
-    )
+    if target == 1.0:
+        return F.softplus(-logits)
+    if target == 0.0:
+        return F.softplus(logits)
+    raise ValueError(f"target must be 0.0 or 1.0, got {target}")
 
 
 def bernoulli_entropy(logits: torch.Tensor) -> torch.Tensor:

@@ -219,7 +219,8 @@ class MixedGAILLoss(LossModule):
         loss = torch.cat(terms) if self.reduction == "none" else torch.stack(terms).sum()
 
         all_logits = torch.cat(list(logits.values()))
-        entropy = fn.bernoulli_entropy(all_logits)
+        # Without an entropy bonus the entropy is a diagnostic only: no graph for it.
+        entropy = fn.bernoulli_entropy(all_logits if self.entropy_coef else all_logits.detach())
         if self.entropy_coef:
             loss = loss - self.entropy_coef * (
                 entropy if self.reduction == "none" else reduce(entropy, self.reduction)

@@ -23,7 +23,8 @@ class DiscriminatorReward(TensorDictModuleBase):
     It is a TensorDict module, so it plugs into a torchrl pipeline wherever a batch passes:
     ``Collector(env, policy, postproc=DiscriminatorReward(disc))``, or a Trainer op,
     ``trainer.register_op("batch_process", DiscriminatorReward(disc))``. The discriminator
-    runs without gradients.
+    runs without gradients. Apply it once per batch: a second pass would take the
+    discriminator's reward for the environment's.
 
     Args:
         discriminator_network: reads ``"observation"`` and ``"action"`` and writes raw logits at
@@ -71,9 +72,10 @@ class DiscriminatorReward(TensorDictModuleBase):
         reward = discriminator_reward(logits, self.kind)
         if reward.shape == tensordict.batch_size:
             reward = reward.unsqueeze(-1)
-        if self.env_reward_key is not None and self.env_reward_key not in tensordict.keys(True):
-            env_reward = tensordict.get(self.reward_key, None)
-            if env_reward is not None:
-                tensordict.set(self.env_reward_key, env_reward)
+        # Always taken afresh: collectors hand the same buffer back batch after batch, so an
+        # env reward kept from an earlier batch would be stale. Apply this once per batch.
+        env_reward = tensordict.get(self.reward_key, None)
+        if self.env_reward_key is not None and env_reward is not None:
+            tensordict.set(self.env_reward_key, env_reward.clone())
         tensordict.set(self.reward_key, reward.to(torch.get_default_dtype()))
         return tensordict

@@ -69,3 +69,20 @@ def test_plugs_into_a_torchrl_collector():
         assert (data["next", "reward"] > 0).all()  # softplus is positive, Pendulum's reward is not
         assert (data["next", "env_reward"] <= 0).all()
     collector.shutdown()
+
+
+def test_a_reused_buffer_gets_each_batch_s_env_reward():
+    """Collectors hand back the same TensorDict every batch: the env reward must be refreshed."""
+    module = DiscriminatorReward(disc())
+    td = TensorDict(
+        {
+            "observation": torch.randn(4, 3),
+            "action": torch.randn(4, 1),
+            "next": TensorDict({"reward": torch.full((4, 1), 1.0)}, [4]),
+        },
+        [4],
+    )
+    module(td)
+    td["next", "reward"] = torch.full((4, 1), 2.0)  # the env writes the next batch in place
+    module(td)
+    assert td["next", "env_reward"].eq(2.0).all()

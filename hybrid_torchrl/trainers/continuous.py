@@ -157,6 +157,13 @@ def run_continuous(
         print(f"[{task.name}] note: {config.compute_note}")
     seed = config.seed
     human_label = "human" if human_dataset is not None else "human_proxy"
+    recorded = run.finished().get("human", {}).get("source")
+    if recorded is not None and recorded != human_label:
+        raise ValueError(
+            f"{run.path} was started with {recorded!r} demonstrations; this call uses "
+            f"{human_label!r} ({'with' if human_dataset else 'without'} --human): use a new "
+            "--run-dir"
+        )
     stage = partial(run.stage, label=task.name)
     human_path = run.path / "data" / human_label
     rl_path = run.path / "data" / "rl_expert"

@@ -183,6 +183,13 @@ def test_human_option_refuses_data_that_is_not_a_person_s(tmp_path, capsys):
     assert code == 2
     assert "expected 'human'" in capsys.readouterr().err
     assert "human" not in _ledger(run)
+    # A run folder whose demonstrations came from the proxy cannot switch to a person's.
+    (run / "stages.json").write_text(json.dumps({"human": {"source": "human_proxy"}}))
+    code = main(
+        ["reproduce", "torcs", "--profile", "smoke", "--run-dir", str(run), "--human", str(fake)]
+    )
+    assert code == 2
+    assert "started with 'human_proxy' demonstrations" in capsys.readouterr().err
 
 
 # -- the driving table on hand-made data -----------------------------------------------------------

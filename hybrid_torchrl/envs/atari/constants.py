@@ -10,11 +10,11 @@ GOPHER_ROM = "gopher"
 
 GOPHER_ACTIONS: tuple[str, ...] = (
     "NOOP",  # 0: stand still
-    "FIRE",  # 1: swing the shovel: fills the hole under the farmer or bonks the gopher
-    "UP",  # 2: same as FIRE in Gopher (the shovel swing is mapped to both)
+    "FIRE",  # 1: swing the shovel (once per press): fills an open hole under the farmer, bonks the gopher
+    "UP",  # 2: joystick up; in our tests it changed no pixel and no game state but the input byte
     "RIGHT",  # 3: walk right
     "LEFT",  # 4: walk left
-    "UPFIRE",  # 5: shovel
+    "UPFIRE",  # 5: shovel, as FIRE
     "RIGHTFIRE",  # 6: walk right while swinging the shovel
     "LEFTFIRE",  # 7: walk left while swinging the shovel
 )

@@ -9,7 +9,9 @@ Reset semantics follow torchrl, not gymnasium's autoreset: the C++ side runs in 
 mode, but torchrl's collectors reset every finished game through ``"_reset"`` before stepping
 it again, and :meth:`AtariVectorEnvWrapper._reset` does that reset explicitly in C++. So
 ``("next", "observation")`` of a final step is the real last frame of the episode and the root
-``"observation"`` after the reset is the first frame of the new one.
+``"observation"`` after the reset is the first frame of the new one. A game stepped while done,
+without that reset, is restarted by the C++ side instead (that step's action is ignored and its
+reward is 0), as gymnasium's ``NextStep`` autoreset does.
 """
 
 from __future__ import annotations

@@ -14,12 +14,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
 from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
+from hybrid_torchrl import collectors
 from hybrid_torchrl.data import EpisodeRecorder, ExpertDataset
 from hybrid_torchrl.data.meta import write_json_atomic
 
@@ -30,12 +30,9 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 
 def resolve_device(device: str) -> str:
-    """``"auto"`` is CUDA when there is one, else CPU; asking for CUDA without one is an error."""
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device=cuda was asked for but torch sees no CUDA device")
-    return device
+    """``"auto"`` is CUDA when there is one, else CPU (see
+    :func:`hybrid_torchrl.collectors.resolve_device`), as a string for configs and logs."""
+    return str(collectors.resolve_device(device))
 
 
 class RunFolder:

@@ -80,53 +80,20 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
     assert again.returncode == 0 and _ledger(run) == after
 
 
-def test_bad_override_fails_at_start_naming_the_key(tmp_path, capsys):
-    assert (
-        main(
-            [
-                "reproduce",
-                "apple",
-                "--profile",
-                "smoke",
-                "--run-dir",
-                str(tmp_path / "r"),
-                "dqn.lr=-1",
-            ]
-        )
-        == 2
-    )
-    assert "dqn.lr must be > 0" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "reproduce",
-                "apple",
-                "--profile",
-                "smoke",
-                "--run-dir",
-                str(tmp_path / "r"),
-                "student.alpha=2",
-            ]
-        )
-        == 2
-    )
-    assert "student.alpha" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "reproduce",
-                "apple",
-                "--profile",
-                "smoke",
-                "--run-dir",
-                str(tmp_path / "r"),
-                "dqn.nope=1",
-            ]
-        )
-        == 2
-    )
-    assert "dqn.nope" in capsys.readouterr().err
-    assert not (tmp_path / "r" / "stages.json").exists()
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("dqn.lr=-1", "dqn.lr must be > 0"),
+        ("student.alpha=2", "student.alpha"),
+        ("dqn.nope=1", "dqn.nope"),
+        ("collector.num_workers=3", "collector.num_workers"),
+    ],
+)
+def test_bad_override_fails_at_start_naming_the_key(tmp_path, capsys, override, message):
+    run = tmp_path / "r"
+    assert main(["reproduce", "apple", "--profile", "smoke", "--run-dir", str(run), override]) == 2
+    assert message in capsys.readouterr().err
+    assert not (run / "stages.json").exists()
 
 
 def test_a_run_folder_refuses_another_config(tmp_path, capsys):

@@ -6,6 +6,9 @@
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
 # - DDPG for 2e5 steps instead of 1e7; 40 + 40 demonstration episodes; GAIL / hybrid for
 #   1.5e5 steps each instead of 5e6.
+# Measured once here (seed 0, shared 2-core machine): 55 min for the whole chain (DDPG 31 min);
+# the DDPG actor drives 2,170 m in 60 s and completes a lap of g-track-1; GAIL does not learn
+# to drive at this size (~400 m in 120 s), the hybrid gets about 1,750 m.
 defaults:
   - base
   - _self_

@@ -17,7 +17,6 @@ GAIL and the hybrid train on the same human(-proxy) training split; the held-out
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -42,6 +41,7 @@ from hybrid_torchrl.trainers.logging import make_logger
 from hybrid_torchrl.trainers.stages import (
     RunFolder,
     check_run_config,
+    copy_human_dataset,
     record,
     resolve_device,
     to_dict,
@@ -183,21 +183,9 @@ def run_continuous(
     # 1. human(-proxy) demonstrations
     def record_human() -> dict:
         if human_dataset is not None:
-            source = ExpertDataset.open(human_dataset)
-            if source.source != "human":
-                raise ValueError(
-                    f"--human {human_dataset} holds source {source.source!r}, expected 'human'"
-                )
-            if source.env_id != task.env_id:
-                raise ValueError(
-                    f"--human {human_dataset} was recorded in {source.env_id!r}, expected "
-                    f"{task.env_id!r}"
-                )
+            copied = copy_human_dataset(human_dataset, human_path, task.env_id)
             if task.check_human is not None:
-                task.check_human(source)
-            if human_path.exists():
-                shutil.rmtree(human_path)
-            shutil.copytree(source.path, human_path)
+                task.check_human(copied)
             return {"source": "human", "copied_from": str(human_dataset)}
         dataset = record(
             task.make_env,

@@ -30,6 +30,7 @@ from hybrid_torchrl.trainers.logging import make_logger
 from hybrid_torchrl.trainers.stages import (
     RunFolder,
     check_run_config,
+    copy_human_dataset,
     record,
     resolve_device,
     to_dict,
@@ -98,14 +99,7 @@ def run_discrete(
     # 1. human(-proxy) demonstrations
     def record_human() -> dict:
         if human_dataset is not None:
-            source = ExpertDataset.open(human_dataset)
-            if source.source != "human":
-                raise ValueError(
-                    f"--human {human_dataset} holds source {source.source!r}, expected 'human'"
-                )
-            if human_path.exists():
-                shutil.rmtree(human_path)
-            shutil.copytree(source.path, human_path)
+            copy_human_dataset(human_dataset, human_path, task.env_id)
             return {"source": "human", "copied_from": str(human_dataset)}
         record(
             task.make_env,

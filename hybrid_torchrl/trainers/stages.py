@@ -140,3 +140,22 @@ def record(
     bar.close()
     collector.shutdown()
     return ExpertDataset.open(path)
+
+
+def copy_human_dataset(human_dataset: str | Path, human_path: Path, env_id: str) -> ExpertDataset:
+    """Copies a person's recording into the run folder after checking its source and env."""
+    import shutil
+
+    source = ExpertDataset.open(human_dataset)
+    if source.source != "human":
+        raise ValueError(
+            f"--human {human_dataset} holds source {source.source!r}, expected 'human'"
+        )
+    if source.env_id != env_id:
+        raise ValueError(
+            f"--human {human_dataset} was recorded in {source.env_id!r}, expected {env_id!r}"
+        )
+    if human_path.exists():
+        shutil.rmtree(human_path)
+    shutil.copytree(source.path, human_path)
+    return ExpertDataset.open(human_path)

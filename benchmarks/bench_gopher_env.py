@@ -16,7 +16,7 @@ Baseline and candidates are timed in turns within each repeat (the machine is sh
 first batch of each is a warm-up, and each figure is the median over the repeats. Prints the
 thread counts, then one JSON object per figure.
 
-Run: ``.venv/bin/python benchmarks/bench_gopher_env.py [--num-envs 8] [--repeats 5]``.
+Run: ``.venv/bin/python benchmarks/bench_gopher_env.py [--quick] [--num-envs 8] [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -25,12 +25,15 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
 from collections.abc import Callable
 
 import numpy as np
-import torch
 from torchrl.collectors import Collector
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import note, setup_threads  # noqa: E402
 
 from hybrid_torchrl.envs.atari import GOPHER_ENV_ID, make_gopher_env
 from hybrid_torchrl.envs.atari.constants import DEFAULT_MAX_EPISODE_STEPS, GOPHER_ROM
@@ -97,40 +100,39 @@ def collector_stepper(collector: Collector, frames_per_batch: int) -> Callable[[
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 repeats of half-size batches")
     parser.add_argument("--num-envs", type=int, default=8)
-    parser.add_argument("--frames-per-batch", type=int, default=8 * 128)
+    parser.add_argument("--frames-per-batch", type=int, default=None, help="default: 128 per env")
     parser.add_argument(
-        "--single-frames", type=int, default=256, help="frames per single-env batch"
+        "--single-frames", type=int, default=None, help="frames per single-env batch (256)"
     )
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=None, help="default: 5 (quick: 3)")
     parser.add_argument(
         "--num-threads", type=int, default=0, help="ale-py C++ threads (0: per core)"
     )
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    steps_per_env = 64 if args.quick else 128
+    if args.frames_per_batch is None:
+        args.frames_per_batch = steps_per_env * args.num_envs
+    args.single_frames = args.single_frames or 2 * steps_per_env
+    args.repeats = args.repeats or (3 if args.quick else 5)
+    if args.num_envs < 1 or args.repeats < 1:
+        raise ValueError(
+            f"--num-envs and --repeats must be >= 1, got {args.num_envs} and {args.repeats}"
+        )
     if args.frames_per_batch % args.num_envs:
         raise ValueError(
             f"--frames-per-batch ({args.frames_per_batch}) must be a multiple of --num-envs "
             f"({args.num_envs})"
         )
-    torch.set_num_threads(args.torch_threads)
+    setup_threads(args.torch_threads)
     n = args.num_envs
     fpb = args.frames_per_batch
-    print(
-        json.dumps(
-            {
-                "threads": {
-                    "torch": torch.get_num_threads(),
-                    "ale_vector_threads": args.num_threads or os.cpu_count(),
-                    "cpu_count": os.cpu_count(),
-                },
-                "num_envs": n,
-                "frames_per_batch": fpb,
-                "repeats": args.repeats,
-            }
-        ),
-        flush=True,
+    note(
+        f"ale_vector_threads: {args.num_threads or os.cpu_count()}, num_envs: {n}, "
+        f"frames_per_batch: {fpb}, single_frames: {args.single_frames}, repeats: {args.repeats}"
     )
 
     collectors = {

@@ -2,12 +2,13 @@
 # - the DQN teacher trains for 250k agent steps instead of 10M frames (one update per 8 steps,
 #   batch 64; epsilon anneals over 100k steps): enough to play clearly above random, far from
 #   the paper's teacher. The learner, not the env, sets the pace here (about 100 updates/s);
+# - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;
 # - students keep the paper's 50,000 / 5,000 split but train 3 epochs;
 # - evaluation plays 100 episodes per agent, each cut at 4,500 steps (5 minutes of play).
 defaults:
   - base
   - _self_
-threads: 2
+threads: 1
 env:
   game:
     max_episode_steps: 4500

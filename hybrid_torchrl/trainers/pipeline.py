@@ -7,6 +7,7 @@ One run folder holds every stage's output; stages resume as :mod:`.stages` descr
       data/human_proxy/ (or data/human/)   data/rl_expert/     ExpertDataset folders
       teacher/    students/il/    students/hybrid/               checkpoints, weights, curves
       rollouts/<agent>/                                          evaluation episodes
+      footage/<agent>/         a few episodes with frames, for blind-test clips (Gopher)
       logs/                                                      CSV / TensorBoard / W&B
 """
 
@@ -21,7 +22,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
 from hybrid_torchrl.data import ROLLOUT_KEYS, ExpertDataset
 from hybrid_torchrl.trainers.config import DiscreteRunConfig
@@ -53,6 +54,16 @@ class DiscreteTask:
         n_actions: size of the discrete action space.
         eval_exclude_keys: keys not kept in evaluation rollouts (large frames, say).
         eval_metadata: facts stored with evaluation rollouts, e.g. ``{"fps": 10}`` for clips.
+        make_footage_env: like ``make_env``, but its steps also carry frames a person can judge
+            (Gopher: the colour screen, :mod:`hybrid_torchrl.envs.atari.screen`). The evaluation
+            stage plays ``evaluation.clip_episodes`` episodes per agent in it, truncated to
+            ``footage_seconds``, into ``RUN/footage/<agent>/`` for ``blindtest make``. ``None``:
+            no footage (the Apple game, whose rollouts keep the compact state that clips are
+            rendered from).
+        footage_seconds: length of each footage episode in seconds of play (at
+            ``eval_metadata["fps"]`` steps per second).
+        footage_exclude_keys: keys not kept in footage (the agent's frame stacks, and the next
+            step's copy of each frame).
     """
 
     name: str
@@ -62,6 +73,9 @@ class DiscreteTask:
     n_actions: int
     eval_exclude_keys: tuple = ("collector",)
     eval_metadata: dict | None = None
+    make_footage_env: Callable[[int, int, str], EnvBase] | None = None
+    footage_seconds: float = 60.0
+    footage_exclude_keys: tuple = ("collector", "observation", ("next", "observation"))
 
 
 def run_discrete(
@@ -196,9 +210,20 @@ def run_discrete(
             if policy is None:
                 continue  # real human play is evaluated from its recorded episodes
             path = run.path / "rollouts" / name
-            if path.exists():
-                shutil.rmtree(path)
-            evaluate_policy(task, policy, path, config, name=name, device=device, progress=progress)
+            footage = run.path / "footage" / name
+            for folder in (path, footage):
+                if folder.exists():
+                    shutil.rmtree(folder)
+            evaluate_policy(
+                task,
+                policy,
+                path,
+                config,
+                name=name,
+                device=device,
+                progress=progress,
+                footage_path=footage,
+            )
         return {"agents": list(agents)}
 
     stage("evaluate", evaluate_all)
@@ -229,16 +254,37 @@ def evaluate_policy(
     device: str,
     episodes: int | None = None,
     progress: bool = True,
+    footage_path: Path | None = None,
 ) -> ExpertDataset:
     """Records ``policy``'s evaluation episodes at ``path``: every agent plays the same games
-    (the run's evaluation seed) and the rollouts keep what the report reads."""
+    (the run's evaluation seed) and the rollouts keep what the report reads.
+
+    With ``footage_path`` and a task that has ``make_footage_env``, it also records
+    ``config.evaluation.clip_episodes`` episodes with frames there, each cut after
+    ``task.footage_seconds`` of play (same games, same source label as the rollouts).
+
+    Returns:
+        The rollouts dataset.
+    """
+    source = "human_proxy" if name == "human_proxy" else "agent"
+    if footage_path is not None and task.make_footage_env is not None:
+        record_footage(
+            task,
+            policy,
+            footage_path,
+            config,
+            name=name,
+            source=source,
+            device=device,
+            progress=progress,
+        )
     return record(
         task.make_env,
         task.env_id,
         policy,
         path,
         episodes=config.evaluation.episodes if episodes is None else episodes,
-        source="human_proxy" if name == "human_proxy" else "agent",
+        source=source,
         policy_id=name,
         seed=config.seed + 1000,
         num_envs=config.evaluation.num_envs,
@@ -248,6 +294,70 @@ def evaluate_policy(
         metadata=task.eval_metadata,
         progress=progress,
     )
+
+
+def record_footage(
+    task: DiscreteTask,
+    policy: Callable,
+    path: Path,
+    config: DiscreteRunConfig,
+    *,
+    name: str,
+    source: str,
+    device: str,
+    progress: bool = True,
+) -> ExpertDataset | None:
+    """Records ``config.evaluation.clip_episodes`` episodes of ``policy`` with frames at ``path``.
+
+    Each episode is truncated after ``task.footage_seconds`` of play (torchrl's
+    :class:`~torchrl.envs.transforms.StepCounter`); the games are the rollouts' first ones (the
+    evaluation seed). Returns ``None`` when the task has no footage env or no episode is asked.
+    """
+    episodes = config.evaluation.clip_episodes
+    if task.make_footage_env is None or episodes == 0:
+        return None
+    fps = (task.eval_metadata or {}).get("fps")
+    if not fps or fps <= 0:
+        raise ValueError(
+            f"task {task.name!r}: footage needs eval_metadata['fps'] (steps per second), got "
+            f"{task.eval_metadata!r}"
+        )
+    if not task.footage_seconds > 0:
+        raise ValueError(f"footage_seconds must be > 0, got {task.footage_seconds!r}")
+    max_steps = max(1, round(task.footage_seconds * fps))
+    return record(
+        _TruncatedEnv(task.make_footage_env, max_steps),
+        task.env_id,
+        policy,
+        path,
+        episodes=episodes,
+        source=source,
+        policy_id=name,
+        seed=config.seed + 1000,
+        num_envs=1,
+        device=device,
+        exclude_keys=task.footage_exclude_keys,
+        required_keys=ROLLOUT_KEYS,
+        metadata={
+            **(task.eval_metadata or {}),
+            "footage": True,
+            "footage_seconds": task.footage_seconds,
+            "footage_max_steps": max_steps,
+        },
+        progress=progress,
+    )
+
+
+class _TruncatedEnv:
+    """``make_env`` whose episodes are cut after ``max_steps`` steps (picklable)."""
+
+    def __init__(self, make_env: Callable[[int, int, str], EnvBase], max_steps: int) -> None:
+        self.make_env, self.max_steps = make_env, max_steps
+
+    def __call__(self, num_envs: int, seed: int, device: str) -> EnvBase:
+        return TransformedEnv(
+            self.make_env(num_envs, seed, device), StepCounter(max_steps=self.max_steps)
+        )
 
 
 def greedy_student(student: TensorDictModule) -> Callable[[TensorDictBase], TensorDictBase]:

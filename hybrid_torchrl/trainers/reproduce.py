@@ -32,6 +32,12 @@ def _gopher_env(num_envs: int, seed: int, device: str, **options):
     return make_gopher_env(num_envs, device=device, seed=seed, **options)
 
 
+def _gopher_footage_env(num_envs: int, seed: int, device: str, **options):
+    from hybrid_torchrl.envs.atari.screen import make_gopher_screen_env
+
+    return make_gopher_screen_env(num_envs, seed, device, **options)
+
+
 def apple_task(config) -> DiscreteTask:
     from hybrid_torchrl.envs.apple import NUM_ACTIONS, AppleGameConfig
     from hybrid_torchrl.envs.apple.proxy import AppleHumanProxy
@@ -86,6 +92,18 @@ def gopher_task(config) -> DiscreteTask:
         eval_exclude_keys=("collector", "observation", ("next", "observation")),
         # 60 Hz emulator frames / frame skip 4
         eval_metadata={"fps": 15},
+        # evaluation.clip_episodes episodes per agent keep the colour screen, as palette indices,
+        # for blind-test clips: about 31 MB per 60 s episode, where raw RGB would cost 91 MB.
+        make_footage_env=partial(
+            _gopher_footage_env, frame_stack=config.env.frame_stack, **options
+        ),
+        footage_exclude_keys=(
+            "collector",
+            "observation",
+            ("next", "observation"),
+            ("next", "screen"),
+            ("next", "screen_palette"),
+        ),
     )
 
 

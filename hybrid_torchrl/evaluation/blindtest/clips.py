@@ -2,12 +2,24 @@
 
 Input (the layout the training pipeline writes)::
 
+    RUN/footage/<agent>/       a few evaluation episodes per agent recorded WITH frames, cut to
+                               a minute or so (Gopher: the colour screen); preferred when present
     RUN/rollouts/<agent>/      an ExpertDataset folder of evaluation episodes per agent
                                (agent names such as human_proxy, human, dqn, il, hybrid, ddpg, gail)
 
-Each dataset holds ready frames under ``"pixels"`` (uint8 ``[T, H, W, 3]``, ``[T, 1, H, W]`` or
-``[T, H, W]``), or a ``"state"`` that the renderer registered for its env id turns into frames
-(:mod:`hybrid_torchrl.evaluation.blindtest.render`).
+Agents are the folders of either; for each agent ``RUN/footage/<agent>`` is used when it holds a
+dataset, else ``RUN/rollouts/<agent>``. Evaluation rollouts of an Atari game keep no frames
+(hundreds of long episodes of frames would not fit on disk), so Gopher clips come from its
+footage; the Apple game has no footage and its clips are rendered from the rollouts' states.
+``labels.json`` records which folder each clip came from.
+
+Each dataset holds one of (checked in this order):
+
+- ready frames under ``"pixels"`` (uint8 ``[T, H, W, 3]``, ``[T, 1, H, W]`` or ``[T, H, W]``);
+- palette-indexed frames: ``"screen"`` (uint8 ``[T, H, W]`` indices) with ``"screen_palette"``
+  (uint8 ``[T, 256, 3]`` RGB rows), as :mod:`hybrid_torchrl.envs.atari.screen` records them;
+- a ``"state"`` that the renderer registered for its env id turns into frames
+  (:mod:`hybrid_torchrl.evaluation.blindtest.render`).
 
 Output::
 
@@ -33,6 +45,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import torch
 from PIL import Image
 from torch import Tensor
 
@@ -48,7 +61,7 @@ from hybrid_torchrl.evaluation.blindtest.kit import (
 from hybrid_torchrl.evaluation.blindtest.render import get_renderer, scale_factor, to_rgb_frames
 from hybrid_torchrl.evaluation.blindtest.rules import game_info, test_rules
 
-__all__ = ["MAX_FPS", "make_clips", "write_gif"]
+__all__ = ["FOLDERS", "MAX_FPS", "indexed_frames", "make_clips", "write_gif"]
 
 DEFAULT_FPS = 15.0
 MAX_FPS = 50.0
@@ -108,32 +121,69 @@ def _segment_frames(dataset: ExpertDataset, renderer_env: str, start: int, count
     keys = td.keys(include_nested=True)
     if "pixels" in keys:
         return to_rgb_frames(td["pixels"])
+    if "screen" in keys and "screen_palette" in keys:
+        return to_rgb_frames(indexed_frames(td["screen"], td["screen_palette"]))
     if "state" in keys:
         return to_rgb_frames(get_renderer(renderer_env)(td["state"].clone()))
     raise ValueError(
-        f"dataset {dataset.path} has neither a 'pixels' nor a 'state' key to make frames from"
+        f"dataset {dataset.path} has no 'pixels', no 'screen' with 'screen_palette' and no "
+        "'state' key to make frames from (Gopher rollouts keep no frames: record footage, "
+        "RUN/footage/<agent>, with the evaluation stage)"
     )
 
 
-def _open_agents(run_dir: Path, agents: list[str] | None) -> dict[str, ExpertDataset]:
-    rollouts = run_dir / "rollouts"
-    if not rollouts.is_dir():
-        raise FileNotFoundError(
-            f"{rollouts} not found: expected RUN/rollouts/<agent>/ dataset folders"
+def indexed_frames(screen: Tensor, palette: Tensor) -> Tensor:
+    """RGB frames ``[T, H, W, 3]`` from palette indices ``[T, H, W]`` and palettes ``[T, 256, 3]``."""
+    if screen.ndim != 3 or palette.ndim != 3 or palette.shape[1:] != (256, 3):
+        raise ValueError(
+            f"expected screen [T, H, W] and screen_palette [T, 256, 3], got "
+            f"{tuple(screen.shape)} and {tuple(palette.shape)}"
         )
-    found = sorted(p.name for p in rollouts.iterdir() if p.is_dir())
+    if screen.shape[0] != palette.shape[0]:
+        raise ValueError(f"{screen.shape[0]} screens but {palette.shape[0]} palettes")
+    rows = torch.arange(screen.shape[0]).view(-1, 1, 1)
+    return palette[rows, screen.long()]
+
+
+FOLDERS = ("footage", "rollouts")
+"""Where each agent's episodes are looked for, preferred first."""
+
+
+def _agent_folders(run_dir: Path) -> dict[str, Path]:
+    """Agent name -> the folder its clips come from: ``footage/<agent>`` if it holds a dataset,
+    else ``rollouts/<agent>``."""
+    found: dict[str, Path] = {}
+    for folder in reversed(FOLDERS):
+        parent = run_dir / folder
+        if not parent.is_dir():
+            continue
+        for child in parent.iterdir():
+            if child.is_dir() and (folder == "rollouts" or (child / "meta.json").is_file()):
+                found[child.name] = child
+    return dict(sorted(found.items()))
+
+
+def _open_agents(run_dir: Path, agents: list[str] | None) -> dict[str, ExpertDataset]:
+    folders = _agent_folders(run_dir)
+    if not (run_dir / "rollouts").is_dir() and not (run_dir / "footage").is_dir():
+        raise FileNotFoundError(
+            f"{run_dir / 'rollouts'} not found: expected RUN/rollouts/<agent>/ (or "
+            "RUN/footage/<agent>/) dataset folders"
+        )
+    found = list(folders)
     names = found if agents is None else list(agents)
     if not names:
-        raise FileNotFoundError(f"{rollouts} holds no agent folders")
+        raise FileNotFoundError(f"{run_dir}/rollouts and {run_dir}/footage hold no agent folders")
     datasets = {}
     for name in names:
         if not AGENT_NAME.match(name):
             raise ValueError(f"agent name {name!r} must match {AGENT_NAME.pattern}")
         if name not in found:
             raise FileNotFoundError(
-                f"agent {name!r}: no folder {rollouts / name} (found: {found or 'none'})"
+                f"agent {name!r}: no folder {run_dir / 'rollouts' / name} (found: "
+                f"{found or 'none'})"
             )
-        dataset = ExpertDataset.open(rollouts / name)
+        dataset = ExpertDataset.open(folders[name])
         # Only a person's recordings may be presented as the human agent.
         if name == "human" and dataset.source != "human":
             raise ValueError(
@@ -159,7 +209,7 @@ def make_clips(
     sample: bool = True,
     rules: str | None = None,
 ) -> ClipKit:
-    """Renders ``clips_per_agent`` clips of ``seconds`` from each agent's rollouts.
+    """Renders ``clips_per_agent`` clips of ``seconds`` from each agent's footage or rollouts.
 
     Each clip is a random segment of a random episode long enough to hold it; an agent's clips
     come from different episodes while it has enough of them. The clip order in the manifest is
@@ -175,7 +225,8 @@ def make_clips(
         seed: seed of the episode/segment choice and of the order (``None``: random).
         min_size: frames are upscaled (nearest neighbour, integer factor) until their shorter
             side is at least this many pixels; 0 keeps them as recorded.
-        agents: agent folder names to use (default: every folder in ``RUN/rollouts``).
+        agents: agent folder names to use (default: every agent in ``RUN/footage`` or
+            ``RUN/rollouts``).
         sample: also write ``sample.gif``, a clip of a randomly chosen agent that is not part of
             the test, shown on the rules page as a sample of the game.
         rules: replaces the default rules text.
@@ -279,7 +330,7 @@ def _plan(
     return {
         "agent": name,
         "source": dataset.source,
-        "dataset": f"rollouts/{name}",
+        "dataset": f"{dataset.path.parent.name}/{name}",
         "episode": episode,
         "start": offset,
         "frames": frames,

@@ -1,10 +1,11 @@
 # Trains here on 2 CPU cores. What differs from the paper, and why:
-# - the DQN teacher trains for 250k agent steps instead of 10M frames (one update per 8 steps,
-#   batch 64; epsilon anneals over 100k steps): enough to play clearly above random, far from
-#   the paper's teacher. The learner, not the env, sets the pace here (about 100 updates/s);
+# - the DQN teacher trains for 250k agent steps (1M frames) instead of 10M frames: one update
+#   of batch 32 per 16 agent steps, epsilon annealed over 100k steps. The learner sets the pace:
+#   one update of the Nature CNN cost 60 to 100 ms of one core here (measured under load), so
+#   its 15.6k updates need 15 to 25 core-minutes;
 # - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;
 # - students keep the paper's 50,000 / 5,000 split but train 3 epochs;
-# - evaluation plays 100 episodes per agent, each cut at 4,500 steps (5 minutes of play).
+# - evaluation plays 30 episodes per agent, each cut at 4,500 steps (5 minutes of play).
 defaults:
   - base
   - _self_
@@ -15,8 +16,8 @@ env:
 dqn:
   total_frames: 250000
   lr: 2.5e-4
-  batch_size: 64
-  update_every: 8
+  batch_size: 32
+  update_every: 16
   buffer_size: 100000
   learning_starts: 10000
   eps_end: 0.05
@@ -29,4 +30,4 @@ student:
   epochs: 3
   lr: 2.5e-4
 evaluation:
-  episodes: 100
+  episodes: 30

@@ -18,12 +18,17 @@ PLAYABLE = {
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("play", help="play an environment yourself and record it")
-    parser.add_argument("env", choices=sorted(PLAYABLE), help="which game")
-    parser.add_argument("--record", metavar="PATH", help="append each episode to this dataset")
-    parser.add_argument(
-        "--episodes", type=int, default=0, help="stop after N episodes (0: until closed)"
-    )
-    parser.add_argument("--seed", type=int, default=0)
+    games = parser.add_subparsers(dest="env", required=True, metavar="ENV")
+    for name in sorted(PLAYABLE):
+        module = importlib.import_module(PLAYABLE[name])
+        game = games.add_parser(name, help=f"play {name} and record it")
+        game.add_argument("--record", metavar="PATH", help="append each episode to this dataset")
+        game.add_argument(
+            "--episodes", type=int, default=0, help="stop after N episodes (0: until closed)"
+        )
+        game.add_argument("--seed", type=int, default=0)
+        # Each game's own options (--player, --seconds, ...).
+        module.add_play_arguments(game)
     parser.set_defaults(func=_run)
 
 

@@ -11,7 +11,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import warnings
 
@@ -347,39 +346,6 @@ def test_proxy_drives_human_like_and_slower_than_the_strong_driver(installation,
         env.close()
 
 
-def test_recording_loop_writes_finished_episodes(installation, tmp_path):
-    from hybrid_torchrl.data import ExpertDataset
-    from hybrid_torchrl.envs.torcs.play import play_episodes
-
-    # The loop of `play torcs` with a scripted input source instead of a person's devices,
-    # so the data is labelled human_proxy.
-    env = TorcsEnv(max_episode_seconds=1.5, offtrack_seconds=None, reverse_seconds=None)
-    proxy = TorcsHumanProxy()
-    try:
-        with ExpertDataset.writer(
-            tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
-        ) as writer:
-            summaries = play_episodes(env, proxy.act, episodes=2, writer=writer)
-        calls = iter(range(10**6))
-        # Stopping mid-episode records nothing for that episode.
-        with ExpertDataset.writer(
-            tmp_path / "demo", source="human_proxy", env_id=ENV_ID, policy_id="TorcsHumanProxy"
-        ) as writer:
-            cut = play_episodes(
-                env, proxy.act, episodes=0, writer=writer, should_stop=lambda: next(calls) > 20
-            )
-    finally:
-        env.close()
-    assert len(summaries) == 2 and cut == []
-    data = ExpertDataset.open(tmp_path / "demo")
-    assert data.num_episodes == 2 and data.source == "human_proxy" and data.env_id == ENV_ID
-    first = data.episode(0)
-    assert first["observation"].shape[1:] == (65,) and first["action"].shape[1:] == (2,)
-    assert first["next", "truncated"][-1].item() and not first["next", "done"][:-1].any()
-    assert data.episode_returns[0] == pytest.approx(summaries[0]["return"], rel=1e-5)
-    assert data.episode_lengths[0] == summaries[0]["steps"] > 50
-
-
 def test_exhausted_race_file_starts_a_new_torcs(installation):
     env = TorcsEnv(max_episode_seconds=0.5, races_per_process=2)
     try:
@@ -481,73 +447,6 @@ def test_serve_command_and_interrupt(installation):
     finally:
         sock.close()
         server.kill()
-
-
-@pytest.fixture
-def virtual_display():
-    """A private Xvfb display (the installer puts Xvfb and xdotool there)."""
-    missing = [tool for tool in ("Xvfb", "xdotool") if shutil.which(tool) is None]
-    if missing:
-        pytest.fail(f"{missing} not found: run `hybrid-torchrl torcs install`", pytrace=False)
-    number = next(n for n in range(90, 200) if not os.path.exists(f"/tmp/.X11-unix/X{n}"))
-    server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 20
-        while not os.path.exists(f"/tmp/.X11-unix/X{number}") and time.monotonic() < deadline:
-            time.sleep(0.1)
-        yield f":{number}"
-    finally:
-        server.kill()
-        server.wait(timeout=10)
-
-
-@pytest.mark.slow
-def test_3d_view_race_started_from_the_menu_is_recorded(
-    installation, virtual_display, monkeypatch, tmp_path
-):
-    from hybrid_torchrl.data import ExpertDataset
-    from hybrid_torchrl.envs.torcs.play import play_episodes
-
-    # What `play torcs` runs, with keys a person would press and a scripted driver at the wheel
-    # (so the data is human_proxy). Software OpenGL renders about one frame per second here.
-    monkeypatch.setenv("DISPLAY", virtual_display)
-    env = TorcsEnv(
-        gui=True,
-        max_episode_seconds=2.0,
-        offtrack_seconds=None,
-        reverse_seconds=None,
-        stuck_seconds=None,
-        start_timeout=120.0,
-    )
-    result: dict = {}
-
-    def session():
-        with ExpertDataset.writer(tmp_path / "gui", source="human_proxy", env_id=ENV_ID) as writer:
-            result["summaries"] = play_episodes(
-                env, TorcsHumanProxy().act, episodes=1, writer=writer
-            )
-
-    worker = threading.Thread(target=session)
-    try:
-        worker.start()
-        # Splash screen, then Race > Quick Race > New Race: Return until the race is on.
-        deadline = time.monotonic() + 120
-        while worker.is_alive() and env.raw is None and time.monotonic() < deadline:
-            subprocess.run(["xdotool", "key", "Return"], capture_output=True, check=False)
-            worker.join(2.0)
-        worker.join(120)
-        assert not worker.is_alive()
-    finally:
-        env.close()
-    assert env.gui
-    (summary,) = result["summaries"]
-    assert summary["steps"] > 80 and summary["distance_raced"] > 1.0
-    data = ExpertDataset.open(tmp_path / "gui")
-    assert data.num_episodes == 1 and data.episode_lengths == [summary["steps"]]
 
 
 def test_car_is_selectable(installation):

@@ -27,6 +27,7 @@ from hybrid_torchrl.data import ExpertDataset  # noqa: E402
 from hybrid_torchrl.envs.torcs import (  # noqa: E402
     ENV_ID,
     FEATURE_SLICES,
+    TorcsBridgeError,
     TorcsEnv,
     TorcsHumanProxy,
     TorcsNotInstalledError,
@@ -287,6 +288,47 @@ def test_recording_loop_writes_finished_episodes(installation, tmp_path):
     assert data.episode_lengths[0] == summaries[0]["steps"] > 50
 
 
+@pytest.mark.torcs
+def test_a_torcs_that_is_gone_ends_the_session_and_drops_its_episode(installation, tmp_path):
+    # A person quitting TORCS mid-race (here: SIGTERM to the headless TORCS of the same env).
+    devices = type("Devices", (), {"quit": False, "pump": lambda self: None})()
+    env = torcs_play._SessionEnv(
+        devices,
+        max_episode_seconds=30.0,
+        offtrack_seconds=None,
+        reverse_seconds=None,
+        stuck_seconds=None,
+        on_bridge_error="raise",
+    )
+    steps = iter(range(10**6))
+
+    def driver(obs):
+        if next(steps) == 20:
+            env.process.popen.terminate()
+        return np.array([0.0, 1.0])
+
+    try:
+        with ExpertDataset.writer(tmp_path / "demo", source="human_proxy", env_id=ENV_ID) as writer:
+            with pytest.raises(TorcsBridgeError, match="exited"):
+                torcs_play.play_episodes(env, driver, episodes=0, writer=writer)
+            assert env.torcs.returncode is not None
+            # No new 3D view pops up: the session is over.
+            with pytest.raises(torcs_play.TorcsClosed, match="TORCS exited"):
+                env.reset()
+            assert writer.num_episodes == 0
+    finally:
+        env.close()
+    # An env that truncates on a TORCS failure: the cut episode is not recorded either.
+    env = TorcsEnv(max_episode_seconds=30.0, offtrack_seconds=None, reverse_seconds=None)
+    steps = iter(range(10**6))
+    try:
+        with ExpertDataset.writer(tmp_path / "demo", source="human_proxy", env_id=ENV_ID) as writer:
+            assert torcs_play.play_episodes(env, driver, episodes=1, writer=writer) == []
+    finally:
+        env.close()
+    assert ExpertDataset.open(tmp_path / "demo").num_episodes == 0
+
+
 def play_episodes_logged(env, source, writer, events):
     return torcs_play.play_episodes(
         env,
@@ -404,7 +446,10 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
         virtual_display.xdotool("key", "Escape")
         returncode = process.wait(timeout=60)
     except BaseException:
-        shot = virtual_display.screenshot(tmp_path / "failure.png")
+        try:
+            shot = str(virtual_display.screenshot(tmp_path / "failure.png"))
+        except Exception as error:  # the failure itself matters more than its picture
+            shot = f"(no screenshot: {error!r})"
         print(f"screen at the failure: {shot}\ncommand output:\n{log.text()[-3000:]}")
         raise
     finally:

@@ -12,6 +12,9 @@ contenders, and each figure is the median of ``--repeats`` rounds after one warm
 - ``mixed_gail_updates_per_s``: :class:`~hybrid_torchrl.objectives.MixedGAILLoss` (alpha 0.5) on
   a TORCS-sized discriminator (65 features + 2 actions, hidden 100x100) against the plain-PyTorch
   Eq. (1) on raw logits. Batches: 64 policy, 32 RL-expert, 32 human pairs.
+- ``..._functional_false``: the same with ``functional=False`` (the network kept as a plain
+  submodule, as torchrl's ``PPOLoss(functional=False)``), which skips swapping the parameters
+  into the network on each call.
 - ``mixed_gail_vs_torchrl_gail_updates_per_s``: the same MixedGAILLoss update against torchrl's
   ``GAILLoss`` on the same 128 pairs (its expert side is the 64 RL-expert and human pairs
   together; its network ends with a sigmoid, since GAILLoss applies ``BCELoss`` to
@@ -105,18 +108,22 @@ def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None
     torch.manual_seed(0)
     net = DiscretePolicyNet(obs_shape, N_ACTIONS, hidden=hidden, dropout=0.5)
 
-    # The project's loss.
-    loss_net = copy.deepcopy(net)
-    student = TensorDictModule(loss_net, in_keys=["observation"], out_keys=["logits"])
-    loss = DistillMixLoss(student, alpha=ALPHA_DISTILL, temperature=TEMPERATURE)
-    loss_optim = torch.optim.Adam(loss.parameters(), lr=LR)
+    # The project's loss, with its network functionalised (the default) or kept as it is.
+    def loss_stepper(functional: bool) -> Callable[[], None]:
+        student = TensorDictModule(copy.deepcopy(net), in_keys=["observation"], out_keys=["logits"])
+        loss = DistillMixLoss(
+            student, alpha=ALPHA_DISTILL, temperature=TEMPERATURE, functional=functional
+        )
+        loss_optim = torch.optim.Adam(loss.parameters(), lr=LR)
 
-    def loss_step() -> None:
-        out = loss(data)
-        total = out["loss_distill"] + out["loss_imitation"]
-        loss_optim.zero_grad()
-        total.backward()
-        loss_optim.step()
+        def loss_step() -> None:
+            out = loss(data)
+            total = out["loss_distill"] + out["loss_imitation"]
+            loss_optim.zero_grad()
+            total.backward()
+            loss_optim.step()
+
+        return loss_step
 
     # The same maths by hand.
     plain_net = copy.deepcopy(net)
@@ -133,7 +140,7 @@ def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None
         total.backward()
         plain_optim.step()
 
-    return {"plain": plain_step, "loss": loss_step}
+    return {"plain": plain_step, "loss": loss_stepper(True), "loss_module": loss_stepper(False)}
 
 
 def gail_contenders() -> dict[str, Callable[[], None]]:
@@ -153,18 +160,23 @@ def gail_contenders() -> dict[str, Callable[[], None]]:
     torch.manual_seed(0)
     net = Discriminator(OBS_DIM, ACTION_DIM, hidden=(100, 100))
 
-    mixed_net = copy.deepcopy(net)
-    mixed = MixedGAILLoss(
-        TensorDictModule(mixed_net, in_keys=["observation", "action"], out_keys=["d_logits"]),
-        alpha=ALPHA_GAIL,
-    )
-    mixed_optim = torch.optim.Adam(mixed.parameters(), lr=LR)
+    def mixed_stepper(functional: bool) -> Callable[[], None]:
+        mixed = MixedGAILLoss(
+            TensorDictModule(
+                copy.deepcopy(net), in_keys=["observation", "action"], out_keys=["d_logits"]
+            ),
+            alpha=ALPHA_GAIL,
+            functional=functional,
+        )
+        mixed_optim = torch.optim.Adam(mixed.parameters(), lr=LR)
 
-    def mixed_step() -> None:
-        total = mixed(data)["loss_discriminator"]
-        mixed_optim.zero_grad()
-        total.backward()
-        mixed_optim.step()
+        def mixed_step() -> None:
+            total = mixed(data)["loss_discriminator"]
+            mixed_optim.zero_grad()
+            total.backward()
+            mixed_optim.step()
+
+        return mixed_step
 
     plain_net = copy.deepcopy(net)
     plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
@@ -210,7 +222,12 @@ def gail_contenders() -> dict[str, Callable[[], None]]:
         total.backward()
         gail_optim.step()
 
-    return {"plain": plain_step, "gail": gail_step, "mixed": mixed_step}
+    return {
+        "plain": plain_step,
+        "gail": gail_step,
+        "mixed": mixed_stepper(True),
+        "mixed_module": mixed_stepper(False),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -253,10 +270,25 @@ def main(argv: list[str] | None = None) -> None:
             clock=args.clock,
         )
         rate, plain = count / times["loss"], count / times["plain"]
+        module_rate = count / times["loss_module"]
         figures.append(
             figure(BENCHMARK, f"distill_mix_updates_per_s_{net_kind}", rate, PLAIN, plain)
         )
+        figures.append(
+            figure(
+                BENCHMARK,
+                f"distill_mix_updates_per_s_{net_kind}_functional_false",
+                module_rate,
+                PLAIN,
+                plain,
+            )
+        )
         check_goal(f"DistillMixLoss ({net_kind}) vs plain PyTorch", rate / plain, OVERHEAD_GOAL)
+        check_goal(
+            f"DistillMixLoss ({net_kind}, functional=False) vs plain PyTorch",
+            module_rate / plain,
+            OVERHEAD_GOAL,
+        )
         if args.profile or rate / plain < OVERHEAD_GOAL:
             profile(
                 f"{count} DistillMixLoss ({net_kind}) updates", repeat_updates(steps["loss"], count)
@@ -268,19 +300,27 @@ def main(argv: list[str] | None = None) -> None:
         repeats=repeats,
         clock=args.clock,
     )
-    mixed, plain, gail = (iters / times[name] for name in ("mixed", "plain", "gail"))
-    figures.append(figure(BENCHMARK, "mixed_gail_updates_per_s", mixed, PLAIN, plain))
-    figures.append(
-        figure(
-            BENCHMARK,
-            "mixed_gail_vs_torchrl_gail_updates_per_s",
-            mixed,
-            "torchrl GAILLoss on the same 128 pairs: updates/s",
-            gail,
+    rates = {name: iters / seconds for name, seconds in times.items()}
+    plain, gail = rates["plain"], rates["gail"]
+    for name, suffix, label in (
+        ("mixed", "", ""),
+        ("mixed_module", "_functional_false", ", functional=False"),
+    ):
+        figures.append(
+            figure(BENCHMARK, f"mixed_gail_updates_per_s{suffix}", rates[name], PLAIN, plain)
         )
-    )
-    check_goal("MixedGAILLoss vs plain PyTorch", mixed / plain, OVERHEAD_GOAL)
-    check_goal("MixedGAILLoss vs torchrl GAILLoss", mixed / gail, 1.0)
+        figures.append(
+            figure(
+                BENCHMARK,
+                f"mixed_gail_vs_torchrl_gail_updates_per_s{suffix}",
+                rates[name],
+                "torchrl GAILLoss on the same 128 pairs: updates/s",
+                gail,
+            )
+        )
+        check_goal(f"MixedGAILLoss{label} vs plain PyTorch", rates[name] / plain, OVERHEAD_GOAL)
+        check_goal(f"MixedGAILLoss{label} vs torchrl GAILLoss", rates[name] / gail, 1.0)
+    mixed = rates["mixed"]
     if args.profile or mixed / plain < OVERHEAD_GOAL or mixed < gail:
         profile(f"{iters} MixedGAILLoss updates", repeat_updates(steps["mixed"], iters))
         profile(f"{iters} torchrl GAILLoss updates", repeat_updates(steps["gail"], iters))

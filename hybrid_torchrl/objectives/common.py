@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+from typing import Any
+
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
 
 REDUCTIONS = ("mean", "sum", "none")
 
@@ -70,3 +75,28 @@ def join_keys(group: NestedKey, key: NestedKey) -> tuple[str, ...]:
     group = (group,) if isinstance(group, str) else tuple(group)
     key = (key,) if isinstance(key, str) else tuple(key)
     return group + key
+
+
+def register_network(
+    loss: LossModule, network: TensorDictModule, name: str, *, functional: bool
+) -> None:
+    """Registers a trained network the way torchrl's losses do.
+
+    ``functional=True`` moves its parameters into ``loss.<name>_params`` (what ``vmap`` and
+    meta-RL need). ``functional=False`` keeps it as a plain submodule, as torchrl's
+    ``PPOLoss(functional=False)`` does: it works with DDP and FSDP, and skips swapping the
+    parameters into the module on every call, which is a large part of an update of a small
+    network on the CPU.
+    """
+    if functional:
+        loss.convert_to_functional(network, name)
+    else:
+        setattr(loss, name, network)
+        setattr(loss, f"{name}_params", None)
+        setattr(loss, f"target_{name}_params", None)
+
+
+def network_parameters(loss: LossModule, name: str) -> Any:
+    """The context that runs ``loss.<name>`` with its parameters (see :func:`register_network`)."""
+    params = getattr(loss, f"{name}_params")
+    return contextlib.nullcontext() if params is None else params.to_module(getattr(loss, name))

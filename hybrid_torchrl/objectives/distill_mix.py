@@ -16,7 +16,9 @@ from hybrid_torchrl.objectives.common import (
     check_alpha,
     check_reduction,
     join_keys,
+    network_parameters,
     reduce,
+    register_network,
     require,
     source_group,
 )
@@ -53,6 +55,9 @@ class DistillMixLoss(LossModule):
         temperature: ``T > 0`` softening the teacher's Q-values. Default 0.1.
         reduction: ``"mean"`` (default), ``"sum"`` (per source, before weighting) or ``"none"``
             (the weighted per-state terms, ``[B_rl]`` and ``[B_human]``).
+        functional: functionalise the student, as torchrl's losses do by default (its
+            parameters then live in ``student_network_params``). ``False`` keeps it as a plain
+            submodule, like ``PPOLoss(functional=False)``: DDP-friendly, and a little faster.
 
     Input: a TensorDict of batch size ``[]`` with sub-TensorDicts ``"rl_expert"``
     (``"observation"``, optionally ``"teacher_action_value"``; batch ``[B_rl]``) and ``"human"``
@@ -114,6 +119,7 @@ class DistillMixLoss(LossModule):
         alpha: float = 0.93,
         temperature: float = 0.1,
         reduction: str = "mean",
+        functional: bool = True,
     ) -> None:
         super().__init__()
         self.alpha = check_alpha(alpha)
@@ -121,7 +127,7 @@ class DistillMixLoss(LossModule):
             raise ValueError(f"temperature must be > 0, got {temperature}")
         self.temperature = float(temperature)
         self.reduction = check_reduction(reduction)
-        self.convert_to_functional(student_network, "student_network")
+        register_network(self, student_network, "student_network", functional=functional)
         if teacher_network is None:
             self.teacher_network_params = None
         else:
@@ -168,8 +174,10 @@ class DistillMixLoss(LossModule):
             for key in in_keys:
                 require(group, key, group_name=name, loss_name=_NAME)
         sizes = [group.batch_size[0] for group in groups.values()]
-        states = torch.cat([group.select(*in_keys) for group in groups.values()], 0)
-        with self.student_network_params.to_module(self.student_network):
+        states = TensorDict(batch_size=[sum(sizes)])
+        for key in in_keys:
+            states.set(key, torch.cat([group.get(key) for group in groups.values()]))
+        with network_parameters(self, "student_network"):
             out = self.student_network(states)
         logits = require(out, self.tensor_keys.logits, group_name="student output", loss_name=_NAME)
         if logits.ndim != 2 or logits.shape[0] != sum(sizes):

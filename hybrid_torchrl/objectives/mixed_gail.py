@@ -16,12 +16,68 @@ from hybrid_torchrl.objectives.common import (
     check_alpha,
     check_reduction,
     join_keys,
+    network_parameters,
     reduce,
+    register_network,
     require,
     source_group,
 )
 
 _NAME = "MixedGAILLoss"
+
+
+@dataclass
+class _PairLayout:
+    """Per-pair constants of one batch layout (its sources in order, with their sizes ``n_i``).
+
+    ``sign`` and ``coef`` (``[B]``) turn Eq. (1) into ``sum(coef * softplus(sign * x))``.
+    ``members`` (``[S + 1, B]``, 0/1) selects each source's pairs, then all pairs; summing with
+    it and dividing by ``counts`` gives exact means (an accuracy of 1 stays 1). ``balance``
+    (``[S]``) weighs the per-source accuracies into the balanced one.
+    """
+
+    names: list[str]
+    sign: torch.Tensor
+    coef: torch.Tensor
+    is_policy: torch.Tensor
+    members: torch.Tensor
+    counts: torch.Tensor
+    balance: torch.Tensor | None
+
+    @classmethod
+    def build(
+        cls, names: list[str], sizes: list[int], alpha: float, reduction: str, like: torch.Tensor
+    ) -> _PairLayout:
+        weights = [{"policy": 1.0, "rl_expert": alpha, "human": 1 - alpha}[n] for n in names]
+        to = {"device": like.device, "dtype": like.dtype}
+
+        def per_pair(values: list[float]) -> torch.Tensor:
+            return torch.repeat_interleave(torch.tensor(values), torch.tensor(sizes)).to(**to)
+
+        if reduction == "mean":
+            coef = [w / n for w, n in zip(weights, sizes, strict=True)]
+        else:
+            coef = weights
+        sources = [per_pair([float(i == j) for j in range(len(names))]) for i in range(len(names))]
+        expert = [w if n != "policy" else 0.0 for n, w in zip(names, weights, strict=True)]
+        balance = None
+        if sum(expert) > 0:
+            balance = torch.tensor(
+                [
+                    0.5 if n == "policy" else 0.5 * w / sum(expert)
+                    for n, w in zip(names, expert, strict=True)
+                ],
+                **to,
+            )
+        return cls(
+            names=names,
+            sign=per_pair([1.0 if n == "policy" else -1.0 for n in names]),
+            coef=per_pair(coef),
+            is_policy=per_pair([float(n == "policy") for n in names]).bool(),
+            members=torch.stack([*sources, torch.ones(sum(sizes), **to)]),
+            counts=torch.tensor([*sizes, sum(sizes)], **to).unsqueeze(-1),
+            balance=balance,
+        )
 
 
 class MixedGAILLoss(LossModule):
@@ -60,6 +116,10 @@ class MixedGAILLoss(LossModule):
         reduction: ``"mean"`` (default); ``"sum"`` sums within each source before weighting;
             ``"none"`` returns the weighted per-pair terms concatenated in the order policy,
             rl_expert, human (their sum equals the ``"sum"`` reduction).
+        functional: functionalise the discriminator, as torchrl's losses do by default (its
+            parameters then live in ``discriminator_network_params``). ``False`` keeps it as a
+            plain submodule, like ``PPOLoss(functional=False)``: DDP-friendly, and faster for
+            small networks on the CPU (see ``benchmarks/bench_losses.py``).
 
     Input: a TensorDict of batch size ``[]`` with sub-TensorDicts ``"policy"``, ``"rl_expert"``
     and ``"human"``, each holding ``"observation"`` and ``"action"`` with its own batch size
@@ -126,6 +186,7 @@ class MixedGAILLoss(LossModule):
         use_grad_penalty: bool = False,
         gp_lambda: float = 10.0,
         reduction: str = "mean",
+        functional: bool = True,
     ) -> None:
         super().__init__()
         self.alpha = check_alpha(alpha)
@@ -137,7 +198,10 @@ class MixedGAILLoss(LossModule):
         self.use_grad_penalty = bool(use_grad_penalty)
         self.gp_lambda = float(gp_lambda)
         self.reduction = check_reduction(reduction)
-        self.convert_to_functional(discriminator_network, "discriminator_network")
+        register_network(
+            self, discriminator_network, "discriminator_network", functional=functional
+        )
+        self._layouts: dict[tuple, _PairLayout] = {}
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -173,7 +237,7 @@ class MixedGAILLoss(LossModule):
     def discriminator_logits(self, pairs: TensorDictBase) -> torch.Tensor:
         """Runs the discriminator on a batch of pairs and returns logits of shape ``[B]``."""
         keys = self.tensor_keys
-        with self.discriminator_network_params.to_module(self.discriminator_network):
+        with network_parameters(self, "discriminator_network"):
             out = self.discriminator_network(
                 pairs.select(*self.discriminator_network.in_keys, strict=False)
             )
@@ -206,21 +270,20 @@ class MixedGAILLoss(LossModule):
         names = list(groups)
         sizes = [groups[name][0].batch_size[0] for name in names]
         # One discriminator pass over every pair keeps batch-norm statistics and speed sane.
-        pairs = torch.cat(
-            [groups[name][0].select(*self.discriminator_network.in_keys) for name in names], 0
-        )
-        logits = dict(zip(names, self.discriminator_logits(pairs).split(sizes), strict=True))
+        pairs = TensorDict(batch_size=[sum(sizes)])
+        for key in self.discriminator_network.in_keys:
+            pairs.set(key, torch.cat([groups[name][0].get(key) for name in names]))
+        logits = self.discriminator_logits(pairs)
 
-        terms = []
-        for name in names:
-            label = 0.0 if name == "policy" else 1.0
-            bce = fn.bce_with_logits(logits[name], label)
-            terms.append(groups[name][1] * reduce(bce, self.reduction))
-        loss = torch.cat(terms) if self.reduction == "none" else torch.stack(terms).sum()
+        # Eq. (1) as one weighted sum over all pairs: BCE(x, 0) = softplus(x) for policy pairs,
+        # BCE(x, 1) = softplus(-x) for expert pairs, each pair weighted by its source's weight
+        # (over the source's size for the mean). Shapes: logits, sign, coef [B_pi + B_rl + B_h].
+        layout = self._layout(names, sizes, logits)
+        per_pair = layout.coef * torch.nn.functional.softplus(layout.sign * logits)
+        loss = per_pair if self.reduction == "none" else per_pair.sum()
 
-        all_logits = torch.cat(list(logits.values()))
         # Without an entropy bonus the entropy is a diagnostic only: no graph for it.
-        entropy = fn.bernoulli_entropy(all_logits if self.entropy_coef else all_logits.detach())
+        entropy = fn.bernoulli_entropy(logits if self.entropy_coef else logits.detach())
         if self.entropy_coef:
             loss = loss - self.entropy_coef * (
                 entropy if self.reduction == "none" else reduce(entropy, self.reduction)
@@ -228,30 +291,36 @@ class MixedGAILLoss(LossModule):
         out = {"loss_discriminator": loss}
         if self.use_grad_penalty:
             out["loss_gp"] = self._gradient_penalty(groups)
-        out.update(self._diagnostics(logits, entropy))
+        out.update(self._diagnostics(layout, logits.detach(), entropy.detach()))
         return TensorDict(out, batch_size=[])
 
-    def _diagnostics(
-        self, logits: dict[str, torch.Tensor], entropy: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        logits = {name: value.detach() for name, value in logits.items()}
-        out = {}
-        for name, value in logits.items():
-            expert_like = value > 0
-            out[f"disc_acc_{name}"] = (
-                (~expert_like if name == "policy" else expert_like).float().mean()
+    def _layout(self, names: list[str], sizes: list[int], like: torch.Tensor) -> _PairLayout:
+        # Batches of one run keep their sizes: the per-pair constants are built once per layout.
+        key = (tuple(names), tuple(sizes), like.device, like.dtype)
+        layout = self._layouts.get(key)
+        if layout is None:
+            if len(self._layouts) >= 8:
+                self._layouts.clear()
+            layout = self._layouts[key] = _PairLayout.build(
+                names, sizes, self.alpha, self.reduction, like
             )
-            out[f"disc_mean_d_{name}"] = torch.sigmoid(value).mean()
-        expert_weights = {
-            name: weight
-            for name, weight in (("rl_expert", self.alpha), ("human", 1 - self.alpha))
-            if name in logits and weight > 0
-        }
-        if expert_weights:
-            total = sum(expert_weights.values())
-            acc_expert = sum(out[f"disc_acc_{n}"] * w for n, w in expert_weights.items()) / total
-            out["disc_acc"] = 0.5 * (out["disc_acc_policy"] + acc_expert)
-        out["disc_entropy"] = entropy.detach().mean()
+        return layout
+
+    def _diagnostics(
+        self, layout: _PairLayout, logits: torch.Tensor, entropy: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        # Per pair: was the discriminator right (policy: logit <= 0, expert: logit > 0), its D
+        # and its entropy; one product with the layout's rows averages them all.
+        correct = (logits > 0) ^ layout.is_policy
+        stats = torch.stack([correct.to(logits.dtype), torch.sigmoid(logits), entropy], -1)
+        means = (layout.members @ stats) / layout.counts  # [S + 1, 3]: per source, then all
+        rows = means.unbind()
+        out = {}
+        for name, row in zip(layout.names, rows, strict=False):
+            out[f"disc_acc_{name}"], out[f"disc_mean_d_{name}"], _ = row.unbind()
+        if layout.balance is not None:
+            out["disc_acc"] = layout.balance @ means[:-1, 0]
+        out["disc_entropy"] = rows[-1][2]
         return out
 
     def _gradient_penalty(self, groups: dict[str, tuple[TensorDictBase, float]]) -> torch.Tensor:

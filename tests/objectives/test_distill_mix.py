@@ -48,10 +48,11 @@ def test_uniform_student_gives_log_n_actions():
     assert out["entropy"].item() == pytest.approx(math.log(N_ACTIONS), abs=1e-6)
 
 
-def test_matches_direct_formula():
+@pytest.mark.parametrize("functional", [True, False])
+def test_matches_direct_formula(functional):
     torch.manual_seed(1)
     net = student()
-    loss = DistillMixLoss(net, alpha=0.93, temperature=0.1)
+    loss = DistillMixLoss(net, alpha=0.93, temperature=0.1, functional=functional)
     data = batch()
     out = loss(data)
     rl, human = data["rl_expert"], data["human"]
@@ -126,9 +127,14 @@ def test_teacher_network_runs_without_gradients_and_is_not_a_parameter():
     )
 
 
-def test_gradients_reach_student_and_diagnostics_are_detached():
+@pytest.mark.parametrize("functional", [True, False])
+def test_gradients_reach_student_and_diagnostics_are_detached(functional):
     net = student()
-    out = DistillMixLoss(net, alpha=0.5)(batch())
+    loss = DistillMixLoss(net, alpha=0.5, functional=functional)
+    assert len(list(loss.parameters())) == len(list(net.parameters()))
+    if not functional:  # the network is kept as it is, so an optimiser of either trains both
+        assert {id(p) for p in loss.parameters()} == {id(p) for p in net.parameters()}
+    out = loss(batch())
     for key in ("ce_distill", "ce_imitation", "human_accuracy", "teacher_agreement", "entropy"):
         assert not out[key].requires_grad, key
     (out["loss_distill"] + out["loss_imitation"]).backward()

@@ -58,10 +58,11 @@ def test_zero_logits_give_ln2_per_term():
     assert out["disc_acc"].item() == pytest.approx(0.5)
 
 
-def test_matches_direct_formula_with_entropy():
+@pytest.mark.parametrize("functional", [True, False])
+def test_matches_direct_formula_with_entropy(functional):
     torch.manual_seed(0)
     d = disc()
-    loss = MixedGAILLoss(d, alpha=0.25, entropy_coef=1e-3)
+    loss = MixedGAILLoss(d, alpha=0.25, entropy_coef=1e-3, functional=functional)
     data = batch()
     out = loss(data)
     logit = {
@@ -122,18 +123,21 @@ def test_alpha_one_needs_no_human_and_alpha_zero_no_rl_expert():
         MixedGAILLoss(disc(), alpha=0.5)(data.exclude("human"))
 
 
-def test_gradients_reach_only_the_discriminator():
+@pytest.mark.parametrize("functional", [True, False])
+def test_gradients_reach_only_the_discriminator(functional):
     d = disc()
     data = batch()
     for group in ("policy", "rl_expert", "human"):
         data[group, "observation"].requires_grad_(True)
-    out = MixedGAILLoss(d, alpha=0.5, use_grad_penalty=True)(data)
+    out = MixedGAILLoss(d, alpha=0.5, use_grad_penalty=True, functional=functional)(data)
     for key in out.keys():
         if not key.startswith("loss"):
             assert not out[key].requires_grad, key
     (out["loss_discriminator"] + out["loss_gp"]).backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in d.parameters())
-    assert len(list(MixedGAILLoss(d).parameters())) == len(list(d.parameters()))
+    assert len(list(MixedGAILLoss(d, functional=functional).parameters())) == len(
+        list(d.parameters())
+    )
 
 
 def test_gradient_penalty_matches_formula_for_a_linear_discriminator():

@@ -2,8 +2,9 @@
 
 The paper's participants "were first introduced to the rules of the games and provided with the
 opportunity to play the game by themselves". The page shows the test rules, a short description
-of the game, the command that lets the participant play it on the test computer, and a sample
-clip marked as a sample.
+of the game, a sample clip marked as a sample, and a way to play: the Apple game and Gopher run
+in the page itself (:mod:`.tryout`); TORCS cannot, and the page says why and shows the command
+that plays it on the test computer.
 """
 
 from __future__ import annotations
@@ -21,11 +22,16 @@ class GameInfo:
         name: display name.
         how_it_works: a few sentences on the game's goal and controls.
         play_command: the command that opens a playable version on this computer, or ``None``.
+        tryout: the game that the page lets the participant play (``"apple"``, ``"gopher"``), or
+            ``None``.
+        tryout_unavailable: why the game cannot be played in the page, when it cannot.
     """
 
     name: str
     how_it_works: str
     play_command: str | None
+    tryout: str | None = None
+    tryout_unavailable: str | None = None
 
 
 _GAMES: dict[str, GameInfo] = {
@@ -39,6 +45,7 @@ _GAMES: dict[str, GameInfo] = {
             "apples collected in 15 seconds."
         ),
         play_command="hybrid-torchrl play apple",
+        tryout="apple",
     ),
     "gopher": GameInfo(
         name="Gopher (Atari 2600)",
@@ -48,6 +55,7 @@ _GAMES: dict[str, GameInfo] = {
             "gopher when it surfaces. The game ends when the gopher has eaten every carrot."
         ),
         play_command="hybrid-torchrl play gopher",
+        tryout="gopher",
     ),
     "torcs": GameInfo(
         name="TORCS racing",
@@ -57,6 +65,12 @@ _GAMES: dict[str, GameInfo] = {
             "The score is the distance driven."
         ),
         play_command="hybrid-torchrl play torcs",
+        tryout_unavailable=(
+            "TORCS cannot be played in this page: it is a 3D simulator that runs as its own "
+            "program, draws its own OpenGL window and reads the keyboard or a wheel directly, "
+            "so it cannot be streamed into a browser at its normal speed. To try it, run this "
+            "command on the test computer:"
+        ),
     ),
 }
 

@@ -9,19 +9,35 @@ Routes (everything else is 404; nothing is fetched from outside, the page has no
     POST /api/answer          {"clip_id": "...", "answer": "human"|"machine", "comment": "..."}
     GET  /clips/<id>.gif      a clip of the manifest
     GET  /sample.gif          the sample clip, when the kit has one
+    POST /api/tryout/start    starts (or resumes) this browser's try-out game; sets its cookie
+    POST /api/tryout/step     {"keys": ["ArrowLeft", "Space", ...]} -> one tick, the new frame
+    POST /api/tryout/restart  a new episode of the try-out game
+    POST /api/tryout/stop     ends the try-out and releases its game
+
+The try-out (:mod:`.tryout`) lets a participant play the Apple game or Gopher in the page before
+the test: the server owns one real env per browser, steps it at the game's speed and answers each
+step with the frame as a PNG data URL, the score and the tick. It is capped at 2 minutes per
+browser and never writes to the answers database. A request without a try-out session gets 404,
+one whose session ended 410, bad key names 400, a full server 503, a game that fails 500 (its
+session is closed and the server goes on); all as JSON ``{"error": "..."}``.
 
 Every input is checked on the server: bad JSON, unknown clip ids, answers other than
 ``human``/``machine`` or over-long comments get 400 with a message; a request without a valid
 participant cookie gets 403; a second attempt with a participant id that was used, or a second
 answer to a clip, gets 409. Each answer is committed to ``answers.sqlite`` before the reply.
+Anything else that goes wrong while answering a request gets a 500 JSON error; the server
+(threads, one per request) carries on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import json
 import os
 import sys
+import threading
+import traceback
 from http import HTTPStatus
 from http.cookies import CookieError, SimpleCookie
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -30,11 +46,20 @@ from pathlib import Path
 from typing import Any
 
 from hybrid_torchrl.evaluation.blindtest.kit import CLIP_ID, ClipKit, clip_file, load_kit
+from hybrid_torchrl.evaluation.blindtest.rules import game_info
 from hybrid_torchrl.evaluation.blindtest.store import AnswerStore, BlindTestError
+from hybrid_torchrl.evaluation.blindtest.tryout import (
+    TryoutError,
+    TryoutManager,
+    start_reaper,
+    tryout_info,
+    warm_up,
+)
 
-__all__ = ["COOKIE", "BlindTestServer", "make_server", "serve"]
+__all__ = ["COOKIE", "TRYOUT_COOKIE", "BlindTestServer", "make_server", "serve"]
 
 COOKIE = "blindtest_token"
+TRYOUT_COOKIE = "blindtest_tryout"
 MAX_BODY = 16 * 1024
 _STATIC = {
     "/": ("index.html", "text/html; charset=utf-8"),
@@ -50,18 +75,36 @@ class BlindTestServer(ThreadingHTTPServer):
     Attributes:
         kit: the clips, manifest and labels.
         store: the answers database.
+        tryout: the try-out games (its ``game`` is ``None`` where the game cannot be played in
+            the page).
     """
 
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], kit: ClipKit, store: AnswerStore) -> None:
+    def __init__(
+        self,
+        address: tuple[str, int],
+        kit: ClipKit,
+        store: AnswerStore,
+        tryout: TryoutManager | None = None,
+    ) -> None:
         self.kit = kit
         self.store = store
+        self.game = game_info(kit.manifest.get("env_id", ""))
+        self.tryout = TryoutManager(self.game.tryout) if tryout is None else tryout
         self.static = {
             name: (resources.files(__package__) / "static" / name).read_bytes()
             for name, _ in _STATIC.values()
         }
         super().__init__(address, _Handler)
+        self._stop_reaper = threading.Event()
+        start_reaper(self.tryout, self._stop_reaper)
+
+    def server_close(self) -> None:
+        """Stops the try-out games, then closes the socket."""
+        self._stop_reaper.set()
+        self.tryout.close_all()
+        super().server_close()
 
     @property
     def url(self) -> str:
@@ -80,6 +123,8 @@ class BlindTestServer(ThreadingHTTPServer):
             "seconds": manifest["seconds"],
             "n_clips": len(manifest["clips"]),
             "sample": bool(manifest["sample"]) and (self.kit.path / "sample.gif").is_file(),
+            "tryout": None if self.tryout.game is None else tryout_info(self.tryout.game),
+            "tryout_unavailable": self.game.tryout_unavailable,
         }
 
 
@@ -124,7 +169,7 @@ class _Handler(BaseHTTPRequestHandler):
         # The page adds ?t=... to restart a GIF from its first frame.
         return self.path.split("?", 1)[0].split("#", 1)[0]
 
-    def _token(self) -> str | None:
+    def _token(self, name: str = COOKIE) -> str | None:
         header = self.headers.get("Cookie")
         if not header:
             return None
@@ -132,7 +177,7 @@ class _Handler(BaseHTTPRequestHandler):
             cookie = SimpleCookie(header)
         except CookieError:
             return None
-        morsel = cookie.get(COOKIE)
+        morsel = cookie.get(name)
         return morsel.value if morsel else None
 
     def _body(self) -> dict[str, Any]:
@@ -160,7 +205,24 @@ class _Handler(BaseHTTPRequestHandler):
     def do_HEAD(self) -> None:  # noqa: N802 - http.server's naming
         self.do_GET()
 
+    def _guarded(self, handle: Any) -> None:
+        # Whatever goes wrong answers this request with 500; the server keeps serving.
+        try:
+            handle()
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the browser went away
+        except Exception as error:
+            traceback.print_exc(file=sys.stderr)
+            with contextlib.suppress(OSError):
+                self._error(HTTPStatus.INTERNAL_SERVER_ERROR, f"internal error: {error}")
+
     def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+        self._guarded(self._get)
+
+    def do_POST(self) -> None:  # noqa: N802 - http.server's naming
+        self._guarded(self._post)
+
+    def _get(self) -> None:
         path = self._path()
         kit = self.server.kit
         if path in _STATIC:
@@ -182,17 +244,45 @@ class _Handler(BaseHTTPRequestHandler):
         else:
             self._error(HTTPStatus.NOT_FOUND, f"no page {path!r}")
 
-    def do_POST(self) -> None:  # noqa: N802 - http.server's naming
+    def _post(self) -> None:
         path = self._path()
         try:
             if path == "/api/start":
                 self._start(self._body())
             elif path == "/api/answer":
                 self._answer(self._body())
+            elif path.startswith("/api/tryout/"):
+                self._tryout(path[len("/api/tryout/") :], self._body())
             else:
                 self._error(HTTPStatus.NOT_FOUND, f"no endpoint {path!r}")
-        except BlindTestError as error:
+        except (BlindTestError, TryoutError) as error:
             self._error(error.status, str(error))
+
+    def _tryout(self, action: str, body: dict[str, Any]) -> None:
+        tryout = self.server.tryout
+        allowed = {"step": {"keys"}}.get(action, set())
+        unknown = sorted(set(body) - allowed)
+        if unknown:
+            raise TryoutError(f"unknown fields {unknown}")
+        token = self._token(TRYOUT_COOKIE)
+        if action == "start":
+            session = tryout.start(token)
+            reply = {**tryout.view(session), "keys": list(tryout.accepted_keys())}
+            headers = None
+            if session.token != token:
+                headers = {
+                    "Set-Cookie": f"{TRYOUT_COOKIE}={session.token}; Path=/; HttpOnly; "
+                    "SameSite=Strict"
+                }
+            self._json(HTTPStatus.OK, reply, headers)
+        elif action == "step":
+            self._json(HTTPStatus.OK, tryout.step(token, body.get("keys")))
+        elif action == "restart":
+            self._json(HTTPStatus.OK, tryout.restart(token))
+        elif action == "stop":
+            self._json(HTTPStatus.OK, tryout.stop(token))
+        else:
+            self._error(HTTPStatus.NOT_FOUND, f"no endpoint /api/tryout/{action!r}")
 
     def _progress(self, participant: Any) -> dict[str, Any]:
         return {
@@ -289,6 +379,11 @@ def serve(run_dir: str | os.PathLike[str], host: str = "127.0.0.1", port: int = 
             "no login beyond the participant id",
             file=sys.stderr,
         )
+    if server.tryout.game is not None:
+        # Load the game's modules (torch) now rather than at the first participant's click.
+        threading.Thread(
+            target=warm_up, args=(server.tryout.game,), kwargs={"single_thread": True}, daemon=True
+        ).start()
     print(f"[blindtest] serving {len(server.kit.clip_ids)} clips at {server.url}", flush=True)
     print(f"[blindtest] answers go to {server.store.path}; Ctrl-C stops", flush=True)
     try:

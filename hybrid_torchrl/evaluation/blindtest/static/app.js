@@ -68,9 +68,115 @@ function clipLoaded() {
   }, manifest.seconds * 1000);
 }
 
+// The try-out: the server steps a real game at its normal speed (it waits until each tick is
+// due); this loop sends the keys held, plus those tapped since the last step, and shows the frame.
+const tryout = { keys: new Set(), held: new Set(), tapped: new Set(), running: false, scale: 1 };
+
+function tryoutMessage(text) {
+  $("tryout-ended").textContent = text;
+  $("tryout-ended").hidden = !text;
+}
+
+function showFrame(state) {
+  const frame = $("tryout-frame");
+  frame.src = state.frame;
+  frame.dataset.tick = String(state.tick);
+  $("tryout-score").textContent = `Score ${state.score}`;
+  $("tryout-tick").textContent = `Tick ${state.tick}`;
+  $("tryout-time").textContent = `${Math.ceil(state.seconds_left)} s left`;
+  $("tryout-over").hidden = !state.over;
+}
+
+function endTryout(message) {
+  tryout.running = false;
+  tryout.held.clear();
+  tryout.tapped.clear();
+  $("tryout-game").hidden = true;
+  $("tryout-start").hidden = false;
+  tryoutMessage(message);
+}
+
+async function runTryout() {
+  if (tryout.running) return;
+  tryout.running = true;
+  try {
+    while (tryout.running) {
+      const keys = [...new Set([...tryout.held, ...tryout.tapped])];
+      tryout.tapped.clear();
+      const state = await api("POST", "/api/tryout/step", { keys });
+      if (!tryout.running) break;
+      showFrame(state);
+      if (state.over) break; // until Restart
+    }
+  } catch (error) {
+    if (tryout.running) endTryout(error.message);
+  } finally {
+    tryout.running = false;
+  }
+}
+
+async function tryoutStart() {
+  tryoutMessage("");
+  try {
+    const state = await api("POST", "/api/tryout/start", {});
+    tryout.keys = new Set(state.keys);
+    $("tryout-start").hidden = true;
+    $("tryout-game").hidden = false;
+    showFrame(state);
+    $("tryout-frame").focus();
+    runTryout();
+  } catch (error) {
+    tryoutMessage(error.message);
+  }
+}
+
+async function tryoutRestart() {
+  try {
+    showFrame(await api("POST", "/api/tryout/restart", {}));
+    $("tryout-frame").focus();
+    runTryout();
+  } catch (error) {
+    endTryout(error.message);
+  }
+}
+
+async function tryoutStop() {
+  tryout.running = false;
+  try {
+    const reply = await api("POST", "/api/tryout/stop", {});
+    endTryout(`You stopped playing (${Math.floor(reply.seconds_left)} s of try-out time left).`);
+  } catch (error) {
+    endTryout(error.message);
+  }
+}
+
+function playing() {
+  return !$("intro").hidden && !$("tryout-game").hidden;
+}
+
+function typing(event) {
+  const target = event.target;
+  return target && (target.tagName === "INPUT" || target.tagName === "TEXTAREA");
+}
+
+document.addEventListener("keydown", (event) => {
+  if (!playing() || typing(event) || !tryout.keys.has(event.code)) return;
+  event.preventDefault(); // arrows and Space would scroll the page
+  tryout.held.add(event.code);
+  tryout.tapped.add(event.code);
+});
+document.addEventListener("keyup", (event) => tryout.held.delete(event.code));
+window.addEventListener("blur", () => tryout.held.clear());
+
 async function start(event) {
   event.preventDefault();
   showError("");
+  if (!$("tryout-game").hidden) {
+    // The game is no longer needed once the test starts: free it on the server.
+    tryout.running = false;
+    $("tryout-game").hidden = true;
+    api("POST", "/api/tryout/stop", {}).catch(() => {});
+  }
   try {
     progress = await api("POST", "/api/start", { participant_id: $("participant-id").value.trim() });
     showClip();
@@ -104,7 +210,13 @@ async function init() {
     $("rules").textContent = manifest.rules;
     $("env-name").textContent = manifest.env_name;
     $("how-it-works").textContent = manifest.how_it_works;
-    if (manifest.play_command) {
+    if (manifest.tryout) {
+      tryout.scale = manifest.tryout.game === "gopher" ? 3 : 1;
+      $("tryout-minutes").textContent = String(manifest.tryout.seconds / 60);
+      $("tryout-controls").textContent = manifest.tryout.controls;
+      $("tryout").hidden = false;
+    } else if (manifest.play_command) {
+      if (manifest.tryout_unavailable) $("play-why").textContent = manifest.tryout_unavailable;
       $("play-command").textContent = manifest.play_command;
       $("play").hidden = false;
     }
@@ -128,6 +240,14 @@ $("start-form").addEventListener("submit", start);
 $("clip").addEventListener("load", clipLoaded);
 $("clip").addEventListener("error", () => showError("The clip could not be loaded: reload the page."));
 $("answer-form").addEventListener("submit", answer);
+$("tryout-start").addEventListener("click", tryoutStart);
+$("tryout-restart").addEventListener("click", tryoutRestart);
+$("tryout-stop").addEventListener("click", tryoutStop);
+$("tryout-frame").addEventListener("load", () => {
+  const frame = $("tryout-frame");
+  // Atari pixels are tiny: show them 3x, as `play gopher` does; sharp, not blurred.
+  frame.style.width = `${frame.naturalWidth * tryout.scale}px`;
+});
 for (const radio of document.querySelectorAll('input[name="answer"]')) {
   radio.addEventListener("change", updateSubmit);
 }

@@ -176,9 +176,14 @@ class _FakePad:
 
 def test_person_with_a_gamepad_and_a_person_without(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+
+    def no_x_server(display=None):
+        raise OSError("no X server")  # as on a machine without X, whatever $DISPLAY says here
+
+    monkeypatch.setattr(torcs_play, "XKeyboard", no_x_server)
     devices = torcs_play.KeyboardGamepadInput()
     try:
-        devices.x_keyboard = None  # the dummy driver has no X server to ask
+        assert devices.x_keyboard is None
         obs = np.zeros(65, np.float32)
         if devices.joystick is None:
             assert devices.devices == "keyboard"
@@ -220,7 +225,7 @@ def test_waiting_link_pumps_the_window_and_ends_on_escape():
         link.close()
 
 
-def test_x_keyboard_sees_keys_held_in_any_window(virtual_display):
+def test_x_keyboard_sees_keys_held_in_any_window(virtual_display, tmp_path):
     keyboard = torcs_play.XKeyboard(virtual_display.name)
     try:
         assert keyboard.held() == frozenset()
@@ -234,6 +239,25 @@ def test_x_keyboard_sees_keys_held_in_any_window(virtual_display):
         keyboard.close()
     with pytest.raises(OSError, match="cannot open X display"):
         torcs_play.XKeyboard(":9999")
+    # The failure screenshot of the end-to-end test works.
+    from PIL import Image
+
+    with Image.open(virtual_display.screenshot(tmp_path / "screen.png")) as image:
+        assert image.size == (800, 600)
+
+
+def test_signals_end_the_session_like_escape():
+    devices = type("Devices", (), {"quit": False})()
+    with torcs_play._stop_on_signals(devices):
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGTERM)  # the same kill sent to the process group
+        time.sleep(0.05)
+        assert devices.quit
+        time.sleep(1.1)
+        with pytest.raises(KeyboardInterrupt):  # a person insisting
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_play_options_reach_the_command():

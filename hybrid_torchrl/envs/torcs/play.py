@@ -241,7 +241,8 @@ class KeyboardGamepadInput:
 
     @property
     def devices(self) -> str:
-        """``"keyboard"`` or ``"keyboard+gamepad"``: what the session reads now."""
+        """``"keyboard"`` or ``"keyboard+gamepad"``: what the session reads now (the dataset
+        stores what it read when the session began)."""
         return "keyboard+gamepad" if self.joystick is not None else "keyboard"
 
     def new_episode(self) -> None:

@@ -413,8 +413,9 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
 
     Episode 1 is driven with Up held and Left held for a second, while TORCS's window has the
     focus (the keys reach the command through the X keyboard state); episode 2 likewise with Up
-    and Right, the input window focused; episode 3 is cut short by Esc in the input window (a
-    key event only that window receives), so it is not recorded. Software OpenGL renders about
+    and Right, the input window focused. Episode 3 is restarted from TORCS's own menu (Esc,
+    Restart Race), which drops it, and its new race is cut short by Esc in the input window (a
+    key event only that window receives), so neither is recorded. Software OpenGL renders about
     15 frames per second here.
     """
     record = tmp_path / "drive"
@@ -464,7 +465,17 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
         virtual_display.xdotool("keyup", "Up")
 
         _start_race(virtual_display, torcs, log, "episode 3 started", process)
-        time.sleep(1.0)  # a second into the race
+        time.sleep(1.0)  # a second into the race, the person restarts it from TORCS's menu
+        virtual_display.xdotool("windowfocus", "--sync", torcs)
+        virtual_display.xdotool("key", "Escape")  # TORCS's Race Stopped menu
+        time.sleep(1.0)
+        virtual_display.xdotool("key", "Return")  # its first entry: Restart Race
+        log.wait("episode 3 dropped", 60, process)
+        deadline = time.monotonic() + 60
+        while log.text().count("episode 3 started") < 2:
+            assert time.monotonic() < deadline, "the restarted race was not taken up"
+            time.sleep(0.2)
+        time.sleep(1.0)  # and then quits in the input window, mid-race
         virtual_display.xdotool("windowraise", inputs)
         virtual_display.xdotool("windowfocus", "--sync", inputs)
         virtual_display.xdotool("key", "Escape")

@@ -18,8 +18,10 @@ How a session goes:
 4. After ``--seconds`` of simulated time (60 s by default, as the paper's recordings) the
    episode is appended to the dataset with source ``"human"`` and TORCS shows its results:
    press Enter until the next race is on (results > Quick Race > New Race).
-5. Stop with Esc in the input window, by closing it, by quitting TORCS, or with Ctrl+C in the
-   terminal. The episode in progress is dropped (it is not a full demonstration); every
+5. Esc in TORCS's window opens its *Race Stopped* menu: *Restart Race* (or *Abandon Race*, then
+   a new race) drops the episode in progress and records the new race as the next one.
+6. Stop with Esc in the input window, by closing it, with *Quit Game* in TORCS, or with Ctrl+C
+   in the terminal. The episode in progress is dropped (it is not a full demonstration); every
    finished episode is already on disk. ``--episodes N`` stops by itself after N episodes.
 
 Episodes are not ended by going off the track (people recover), as the paper's recordings.
@@ -47,6 +49,7 @@ from tensordict import TensorDict
 
 from hybrid_torchrl.envs.torcs.env import ENV_ID, TorcsEnv
 from hybrid_torchrl.envs.torcs.process import BridgeLink, TorcsBridgeError
+from hybrid_torchrl.envs.torcs.protocol import FLAG_FIRST, Observation
 from hybrid_torchrl.envs.torcs.race import DEFAULT_CAR, DEFAULT_TRACK
 
 InputSource = Callable[[np.ndarray], np.ndarray]
@@ -69,6 +72,12 @@ long as they like, and a TORCS that hangs is ended with Esc; one that dies is no
 
 class SessionEnded(Exception):
     """The person ended the session (Esc, closed window, Ctrl+C) while TORCS was not racing."""
+
+
+class EpisodeAbandoned(Exception):
+    """The race of the episode in progress is over before its time: in TORCS's menu (Esc) the
+    person chose *Restart Race*, or *Abandon Race* and then a new race. The episode is dropped
+    and the new race is the next episode."""
 
 
 def keyboard_action(
@@ -336,24 +345,45 @@ class TorcsClosed(SessionEnded):
 
 
 class _AttentiveLink(BridgeLink):
-    """The env's UDP link, keeping the input window alive while TORCS sends nothing.
+    """The env's UDP link, keeping the input window alive while TORCS sends nothing, and
+    noticing a race that TORCS's menu restarted.
 
     TorcsEnv waits on this link for TORCS's observations; between races that is as long as the
     person stays in TORCS's menus, and a window that handles no events looks frozen and cannot
     be quit. So every quiet 0.1 s the input is pumped, and Esc ends the wait.
+
+    A race restarted from TORCS's menu sends the first observation of a new episode while the
+    env waits for the next tick of the old one, which would never come: that observation is
+    kept for the env's next reset and :class:`EpisodeAbandoned` ends the step.
     """
 
     def __init__(self, devices: KeyboardGamepadInput) -> None:
         super().__init__()
         self.devices = devices
+        self.racing_episode: int | None = None
+        """The episode a step is waiting on (None between episodes)."""
+        self.pending: Observation | None = None
 
-    def receive(self, timeout: float) -> Any:
+    def receive(self, timeout: float) -> Observation | None:
+        if self.pending is not None:
+            packet, self.pending = self.pending, None
+            return packet
         left = timeout
         while True:
             if self.devices.quit:
                 raise SessionEnded("the input window was closed")
             packet = super().receive(min(left, 0.1))
             left -= 0.1
+            if (
+                packet is not None
+                and self.racing_episode is not None
+                and packet.flags & FLAG_FIRST
+                and packet.episode != self.racing_episode
+            ):
+                self.pending = packet
+                raise EpisodeAbandoned(
+                    f"race {self.racing_episode} was ended in TORCS; race {packet.episode} began"
+                )
             if packet is not None or left <= 0:
                 return packet
             self.devices.pump()
@@ -375,9 +405,18 @@ class _SessionEnv(TorcsEnv):
         super().__init__(**kwargs)
         # No TORCS has started yet: the env's plain link gives way to one that pumps the window.
         self._link.close()
-        self._link = _AttentiveLink(devices)
+        self.attentive_link = _AttentiveLink(devices)
+        self._link = self.attentive_link
         self.torcs: Any = None
         """The session's TORCS process, once started."""
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        link = self.attentive_link
+        link.racing_episode = self.raw.episode if self.raw is not None else None
+        try:
+            return super().step(action)
+        finally:
+            link.racing_episode = None
 
     def _launch(self) -> None:
         if self.torcs is not None:
@@ -424,7 +463,8 @@ def play_episodes(
 
     Each finished episode is passed to ``writer.add_episode`` (if a writer is given) before the
     next one starts; an episode interrupted by ``should_stop``, or cut by a TORCS that failed
-    (``info["bridge_error"]``), is dropped.
+    (``info["bridge_error"]``), is dropped and ends the loop; one whose race was ended by
+    :class:`EpisodeAbandoned` is dropped and the loop goes on with the next race.
 
     Args:
         env: the TORCS env.
@@ -432,8 +472,9 @@ def play_episodes(
         episodes: how many episodes to finish; 0 for no limit.
         writer: an ExpertDataset writer, or None to record nothing.
         should_stop: polled before each episode and after each step.
-        on_event: called with ``"started"`` when an episode is on and with ``"recorded"`` once
-            it is finished and written, and with the summaries so far (the list this function
+        on_event: called with ``"started"`` when an episode is on, ``"recorded"`` once it is
+            finished and written, ``"abandoned"`` when it was dropped for a new race, and with
+            the summaries so far (the list this function
             returns, so a caller keeps them should the session end by an exception).
 
     Returns:
@@ -447,14 +488,18 @@ def play_episodes(
         on_event("started", summaries)
         rows = []
         speeds = []
-        while True:
-            action = np.clip(np.asarray(source(obs), dtype=np.float64).reshape(2), -1.0, 1.0)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            rows.append((obs, action, next_obs, reward, terminated, truncated))
-            speeds.append(info["speed"])
-            obs = next_obs
-            if terminated or truncated or should_stop():
-                break
+        try:
+            while True:
+                action = np.clip(np.asarray(source(obs), dtype=np.float64).reshape(2), -1.0, 1.0)
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                rows.append((obs, action, next_obs, reward, terminated, truncated))
+                speeds.append(info["speed"])
+                obs = next_obs
+                if terminated or truncated or should_stop():
+                    break
+        except EpisodeAbandoned:
+            on_event("abandoned", summaries)
+            continue
         if not (terminated or truncated) or info.get("bridge_error", 0.0):
             break  # interrupted: a partial episode is not a full demonstration
         if writer is not None:
@@ -569,15 +614,19 @@ def play(args: argparse.Namespace) -> int:
         def on_event(event: str, so_far: list[dict[str, float]]) -> None:
             nonlocal summaries
             summaries = so_far
-            index = len(so_far) if event == "started" else len(so_far) - 1
-            if event == "started":
+            index = len(so_far) - 1 if event == "recorded" else len(so_far)
+            if event == "abandoned":
+                _say(f"episode {index + 1} dropped: its race was ended in TORCS's menu")
+            elif event == "started":
                 devices.new_episode()
                 devices.status = ""
                 _say(f"episode {index + 1} started: drive (arrows or gamepad)")
             else:
                 devices.status = "episode recorded: in TORCS press Enter until the next race is on"
                 devices.pump()
-                _say(f"episode {index + 1} recorded; {WAITING_TEXT}")
+                _say(
+                    f"episode {index + 1} recorded; in TORCS press Enter until the next race is on"
+                )
 
         _say(f"TORCS is starting; {WAITING_TEXT}")
         ended = "all episodes done"

@@ -1,4 +1,5 @@
-"""End to end in a real headless Chromium: two scripted participants take the test, then tally.
+"""End to end in a real headless Chromium: a participant tries the game on the rules page, two
+scripted participants take the test, then the tally; and a try-out of Gopher.
 
 Needs Debian's ``chromium`` and ``chromium-driver`` (``scripts/install-test-deps.sh``) and the
 ``selenium`` package (``dev`` extra). Selenium is given the system driver and browser, so it never
@@ -32,6 +33,14 @@ SECONDS = "1"
 CLIP_LOADED = (
     "const img = document.getElementById('clip'); return img.complete && img.naturalWidth > 0;"
 )
+APPLE_ENV = "HybridTorchRL/AppleGame-v0"
+GOPHER_ENV = "ALE/Gopher-v5"
+# The kit plays a real game (whose try-out the page offers); the clips hold ready frames.
+PIXEL_AGENTS = {
+    "human_proxy": ("human_proxy", "gray"),
+    "dqn": ("agent", "gray"),
+    "hybrid": ("agent", "rgb"),
+}
 pytestmark = pytest.mark.slow
 
 
@@ -131,13 +140,67 @@ def cli_server(run: Path) -> Iterator[str]:
                 process.wait()
 
 
+def try_the_game(driver, hold: str, press: str, ticks: int = 20) -> None:
+    """On the rules page: start the try-out, hold ``hold``, press ``press``, restart, stop.
+
+    The keys are held for the first half of ``ticks`` and pressed after it (Gopher's screen
+    stands still for its first ~60 steps, so its test plays longer).
+
+    Checks that the frame changes and the tick counter advances while keys are held, that a
+    restart starts again from tick 0, and that stopping says so.
+    """
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    wait = WebDriverWait(driver, 60, poll_frequency=0.05)
+    box = driver.find_element(By.ID, "tryout")
+    assert box.is_displayed() and "Nothing you do here is recorded" in box.text
+    assert not driver.find_element(By.ID, "play").is_displayed()
+    driver.find_element(By.ID, "tryout-start").click()
+    wait.until(lambda d: d.find_element(By.ID, "tryout-game").is_displayed())
+
+    def tick(d) -> int:
+        return int(d.find_element(By.ID, "tryout-frame").get_attribute("data-tick") or -1)
+
+    def src(d) -> str:
+        return d.find_element(By.ID, "tryout-frame").get_attribute("src")
+
+    first_frame = src(driver)
+    assert first_frame.startswith("data:image/png;base64,")
+    ActionChains(driver).key_down(hold).perform()
+    wait.until(lambda d: tick(d) >= ticks // 2)
+    ActionChains(driver).key_up(hold).send_keys(press).perform()
+    wait.until(lambda d: tick(d) >= ticks)
+    assert src(driver) != first_frame
+    counter = driver.find_element(By.ID, "tryout-tick").text
+    assert counter.startswith("Tick ") and int(counter.split()[1]) >= ticks
+    assert driver.find_element(By.ID, "tryout-score").text.startswith("Score ")
+    assert "s left" in driver.find_element(By.ID, "tryout-time").text
+    before = tick(driver)
+    driver.find_element(By.ID, "tryout-restart").click()
+    wait.until(lambda d: tick(d) < before)
+    driver.find_element(By.ID, "tryout-stop").click()
+    wait.until(lambda d: d.find_element(By.ID, "tryout-ended").is_displayed())
+    assert "You stopped playing" in driver.find_element(By.ID, "tryout-ended").text
+    assert not driver.find_element(By.ID, "tryout-game").is_displayed()
+
+
 def take_test(
-    url: str, participant: str, choose, comment: str, *, taken: str | None = None
+    url: str,
+    participant: str,
+    choose,
+    comment: str,
+    *,
+    taken: str | None = None,
+    try_game: tuple[str, str] | None = None,
 ) -> list[tuple[str, str]]:
     """One participant in a fresh browser answers every clip; returns (clip id, answer).
 
     With ``taken``, the participant first tries that id, which has already taken the test, and
-    must be refused with the server's message before going on under their own id.
+    must be refused with the server's message before going on under their own id. With
+    ``try_game=(hold, press)``, they first play the game on the rules page
+    (:func:`try_the_game`).
     """
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as ec
@@ -152,6 +215,8 @@ def take_test(
         sample = driver.find_element(By.ID, "sample-box")
         assert sample.is_displayed() and "SAMPLE" in sample.text
         assert "not part of the test" in sample.text
+        if try_game is not None:
+            try_the_game(driver, *try_game)
         if taken is not None:
             driver.find_element(By.ID, "participant-id").send_keys(taken)
             driver.find_element(By.ID, "start").click()
@@ -194,8 +259,10 @@ def take_test(
 
 
 def test_two_participants_in_chromium(make_run, capsys) -> None:
+    from selenium.webdriver.common.keys import Keys
+
     _require_browser()
-    run = make_run()
+    run = make_run(agents=PIXEL_AGENTS, env_id=APPLE_ENV)
     assert main(["blindtest", "make", str(run), "--seconds", SECONDS, "--seed", "0"]) == 0
     kit = load_kit(run)
     capsys.readouterr()
@@ -206,6 +273,7 @@ def test_two_participants_in_chromium(make_run, capsys) -> None:
             "alice",
             lambda c: "human" if kit.agent_of(c) == "human_proxy" else "machine",
             "calm",
+            try_game=(Keys.ARROW_RIGHT, Keys.ARROW_UP),
         )
         # Bob first tries Alice's id: a second attempt under her id is refused.
         second = take_test(
@@ -234,3 +302,25 @@ def test_two_participants_in_chromium(make_run, capsys) -> None:
         assert line.split()[2:4] == ["2", str(n)]
         assert f"{100 * human / n:.1f}" in line
     assert out.count(": calm") == 6 and out.count(": fast") == 6
+
+
+def test_gopher_tryout_in_chromium(make_run, capsys) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support import expected_conditions as ec
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    _require_browser()
+    pytest.importorskip("ale_py")
+    run = make_run(agents={"dqn": ("agent", "rgb")}, episodes=2, env_id=GOPHER_ENV)
+    assert main(["blindtest", "make", str(run), "--seconds", SECONDS, "--no-sample"]) == 0
+    capsys.readouterr()
+    with cli_server(run) as url, chromium() as driver:
+        driver.get(url)
+        WebDriverWait(driver, 20).until(ec.visibility_of_element_located((By.ID, "intro")))
+        assert "Space swings the shovel" in driver.find_element(By.ID, "tryout-controls").text
+        try_the_game(driver, Keys.ARROW_LEFT, Keys.SPACE, ticks=90)
+        frame = driver.find_element(By.ID, "tryout-frame")
+        # The real colour screen, shown 3x: 160 x 210 Atari pixels.
+        assert driver.execute_script("return arguments[0].naturalWidth", frame) == 160
+        assert driver.execute_script("return arguments[0].naturalHeight", frame) == 210

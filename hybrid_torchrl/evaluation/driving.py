@@ -25,7 +25,6 @@ from the observation, off-track events from ``trackPos``; laps and collisions st
 
 from __future__ import annotations
 
-import json
 import platform
 import statistics
 from pathlib import Path
@@ -46,6 +45,15 @@ from hybrid_torchrl.evaluation.metrics import (
     gaussian_log_likelihood,
 )
 from hybrid_torchrl.evaluation.report import write_results_csv
+from hybrid_torchrl.evaluation.reporting import (
+    bar_chart,
+    curve_chart,
+    markdown_table,
+    pyplot,
+    read_scalar_csv,
+    source_banner,
+    timings_section,
+)
 from hybrid_torchrl.evaluation.run_judge import judge_unavailable_reason
 
 __all__ = [
@@ -423,20 +431,6 @@ def write_driving_report(
     return {"rows": len(rows)}
 
 
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.4g}" if abs(value) < 1 else f"{value:.2f}"
-    return str(value)
-
-
-def _table(rows: list[dict[str, Any]], columns: tuple[str, ...], header: list[str]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_fmt(row[c]) for c in columns) + " |" for row in rows]
-    return lines
-
-
 def _markdown(
     run_path: Path,
     task: Any,
@@ -448,27 +442,18 @@ def _markdown(
     judge: DrivingJudge | None,
     no_judge: str | None,
 ) -> str:
-    stages_file = run_path / "stages.json"
-    stages = json.loads(stages_file.read_text()) if stages_file.exists() else {}
     env = config.env
     lines = [f"# {task.name}: reproduction of Dossa et al. (section IV-C)", ""]
-    if human_label == "human_proxy":
-        lines += [
-            "**The human rows are scripted human-proxy data (`human_proxy`), not human play.** "
-            "Pass `--human PATH` with a dataset recorded by `hybrid-torchrl play torcs --record "
-            "PATH` to use a person's driving.",
-            "",
-        ]
-    else:
-        lines += [
-            "The human rows come from a dataset recorded from a person at the keyboard (`human`); "
-            "its driving figures are computed from that recording (no laps or collisions there).",
-            "",
-        ]
+    lines += source_banner(
+        human_label,
+        "hybrid-torchrl play torcs --record PATH",
+        person_note="its driving figures are computed from that recording (no laps or "
+        "collisions there)",
+    )
     if config.compute_note:
         lines += [f"**Compute:** {config.compute_note}", ""]
     lines += ["## Driving", ""]
-    lines += _table(
+    lines += markdown_table(
         rows,
         COLUMNS[:8],
         [
@@ -496,7 +481,7 @@ def _markdown(
         "## Human-likeness",
         "",
     ]
-    lines += _table(
+    lines += markdown_table(
         rows,
         ("agent", *COLUMNS[8:]),
         [
@@ -549,48 +534,23 @@ def _markdown(
         f"- machine: {platform.machine()}, torch {torch.__version__}",
         "",
     ]
-    if stages:
-        lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
-        lines += [f"| {name} | {facts.get('seconds', '–')} |" for name, facts in stages.items()]
-        lines.append("")
+    lines += timings_section(run_path)
     lines += [f"![{c}]({c})" for c in charts]
     return "\n".join(lines) + "\n"
 
 
-def _read_curve(path: Path) -> tuple[list[float], list[float]]:
-    steps, values = [], []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            parts = line.split(",")
-            try:
-                steps.append(float(parts[0]))
-                values.append(float(parts[1]))
-            except (ValueError, IndexError):
-                continue
-    return steps, values
-
-
 def _charts(run_path: Path, rows: list[dict[str, Any]], human: ExpertDataset) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = []
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.bar(
-        [r["agent"] for r in rows],
-        [r["distance_mean"] for r in rows],
-        yerr=[r["distance_std"] for r in rows],
-        capsize=4,
-    )
-    ax.set_ylabel("distance raced per episode (m, mean ± std)")
-    ax.set_title("Evaluation distance per agent")
-    fig.tight_layout()
-    fig.savefig(run_path / "distance.png")
-    plt.close(fig)
-    names.append("distance.png")
-
+    names = [
+        bar_chart(
+            run_path / "distance.png",
+            rows,
+            mean="distance_mean",
+            std="distance_std",
+            ylabel="distance raced per episode (m, mean ± std)",
+            title="Evaluation distance per agent",
+        )
+    ]
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for row in rows:
         agent = row["agent"]
@@ -616,22 +576,20 @@ def _charts(run_path: Path, rows: list[dict[str, Any]], human: ExpertDataset) ->
     plt.close(fig)
     names.append("speed.png")
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    plotted = False
-    for name, label in (("teacher", "DDPG"), ("gail", "GAIL"), ("hybrid", "hybrid")):
-        steps, values = _read_curve(
-            run_path / "logs" / name / "scalars" / "train" / "score" / "mean.csv"
+    curves = [
+        (
+            label,
+            *read_scalar_csv(run_path / "logs" / name / "scalars" / "train" / "score" / "mean.csv"),
         )
-        if steps:
-            ax.plot(steps, values, label=label)
-            plotted = True
-    if plotted:
-        ax.set_xlabel("frames")
-        ax.set_ylabel("episode distance raced (m)")
-        ax.legend()
-        ax.set_title("Training: env return of finished episodes")
-        fig.tight_layout()
-        fig.savefig(run_path / "training_curves.png")
-        names.append("training_curves.png")
-    plt.close(fig)
-    return names
+        for name, label in (("teacher", "DDPG"), ("gail", "GAIL"), ("hybrid", "hybrid"))
+    ]
+    names.append(
+        curve_chart(
+            run_path / "training_curves.png",
+            curves,
+            xlabel="frames",
+            ylabel="episode distance raced (m)",
+            title="Training: env return of finished episodes",
+        )
+    )
+    return [name for name in names if name is not None]

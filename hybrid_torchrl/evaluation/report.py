@@ -15,7 +15,6 @@ The functions that compute one agent's row are shared with the alpha sweep
 from __future__ import annotations
 
 import csv
-import json
 import platform
 import statistics
 from collections.abc import Callable, Sequence
@@ -31,6 +30,15 @@ from hybrid_torchrl.evaluation.metrics import (
     action_change_rate,
     action_histogram_jsd,
     top1_agreement,
+)
+from hybrid_torchrl.evaluation.reporting import (
+    bar_chart,
+    curve_chart,
+    format_value,
+    markdown_table,
+    read_scalar_csv,
+    source_banner,
+    timings_section,
 )
 from hybrid_torchrl.evaluation.run_judge import RunJudge, judge_unavailable_reason
 
@@ -180,7 +188,7 @@ def write_results_csv(
         writer = csv.DictWriter(file, fieldnames=list(columns or rows[0].keys()))
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: _fmt(v) for k, v in row.items()})
+            writer.writerow({k: format_value(v, missing="") for k, v in row.items()})
 
 
 def write_report(run_path: Path, *, task, config, human_label: str, human_path: Path) -> dict:
@@ -236,40 +244,24 @@ def _markdown(
     judge: RunJudge | None,
     no_judge: str | None,
 ) -> str:
-    stages = (
-        json.loads((run_path / "stages.json").read_text())
-        if (run_path / "stages.json").exists()
-        else {}
-    )
     lines = [f"# {task.name}: reproduction of Dossa et al.", ""]
-    if human_label == "human_proxy":
-        lines += [
-            "**The human rows are scripted human-proxy data (`human_proxy`), not human play.** "
-            "Pass `--human PATH` with a dataset recorded by `hybrid-torchrl play` to use a person's play.",
-            "",
-        ]
-    else:
-        lines += [
-            "The human rows come from a dataset recorded from a person at the keyboard (`human`).",
-            "",
-        ]
-    header = [
-        "Agent",
-        "Episodes",
-        "Max",
-        "Min",
-        "Average",
-        "Std",
-        "Human agreement (top-1)",
-        "Action JSD to human",
-        "Action change rate",
-        "Identified as human (%)",
-    ]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in rows:
-        lines.append(
-            "| " + " | ".join(_fmt(row[c]) if row[c] is not None else "–" for c in COLUMNS) + " |"
-        )
+    lines += source_banner(human_label, f"hybrid-torchrl play {config.env.name} --record PATH")
+    lines += markdown_table(
+        rows,
+        COLUMNS,
+        [
+            "Agent",
+            "Episodes",
+            "Max",
+            "Min",
+            "Average",
+            "Std",
+            "Human agreement (top-1)",
+            "Action JSD to human",
+            "Action change rate",
+            "Identified as human (%)",
+        ],
+    )
     lines += [
         "",
         f"Profile `{config.profile}`, seed {config.seed}, {config.evaluation.episodes} "
@@ -296,37 +288,23 @@ def _markdown(
         f"- full config: `config.yaml`; machine: {platform.machine()}, torch {torch.__version__}",
         "",
     ]
-    if stages:
-        lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
-        lines += [f"| {name} | {facts.get('seconds', '–')} |" for name, facts in stages.items()]
-        lines.append("")
+    lines += timings_section(run_path)
     lines += [f"![{c}]({c})" for c in charts]
     return "\n".join(lines) + "\n"
 
 
 def _charts(run_path: Path, rows: list[dict[str, Any]]) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = []
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.bar(
-        [r["agent"] for r in rows],
-        [r["average"] for r in rows],
-        yerr=[r["std"] for r in rows],
-        capsize=4,
-    )
-    ax.set_ylabel("score (mean ± std)")
-    ax.set_title("Evaluation score per agent")
-    fig.tight_layout()
-    fig.savefig(run_path / "scores.png")
-    plt.close(fig)
-    names.append("scores.png")
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    plotted = False
+    names = [
+        bar_chart(
+            run_path / "scores.png",
+            rows,
+            mean="average",
+            std="std",
+            ylabel="score (mean ± std)",
+            title="Evaluation score per agent",
+        )
+    ]
+    curves = []
     for name in ("il", "hybrid"):
         curve = run_path / "students" / name / "curve.csv"
         if not curve.exists():
@@ -337,48 +315,27 @@ def _charts(run_path: Path, rows: list[dict[str, Any]]) -> list[str]:
             points = [
                 (int(r["epoch"]), float(r["test_accuracy"])) for r in data if r["source"] == source
             ]
-            ax.plot(*zip(*points, strict=True), marker="o", label=f"{name} on {source} test")
-            plotted = True
-    if plotted:
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("test accuracy")
-        ax.legend()
-        ax.set_title("Student learning curves")
-        fig.tight_layout()
-        fig.savefig(run_path / "learning_curves.png")
-        names.append("learning_curves.png")
-    plt.close(fig)
-
-    score_csv = (
-        next((run_path / "logs").rglob("score/mean.csv"), None)
-        if (run_path / "logs").exists()
-        else None
+            epochs, accuracies = (list(v) for v in zip(*points, strict=True))
+            curves.append((f"{name} on {source} test", epochs, accuracies))
+    names.append(
+        curve_chart(
+            run_path / "learning_curves.png",
+            curves,
+            xlabel="epoch",
+            ylabel="test accuracy",
+            title="Student learning curves",
+        )
     )
-    if score_csv is not None:
-        steps, values = [], []
-        for line in score_csv.read_text().splitlines():
-            parts = line.split(",")
-            try:
-                steps.append(float(parts[0]))
-                values.append(float(parts[1]))
-            except (ValueError, IndexError):
-                continue
-        if steps:
-            fig, ax = plt.subplots(figsize=(6, 4))
-            ax.plot(steps, values)
-            ax.set_xlabel("frames")
-            ax.set_ylabel("episode score")
-            ax.set_title("DQN teacher training")
-            fig.tight_layout()
-            fig.savefig(run_path / "teacher_curve.png")
-            plt.close(fig)
-            names.append("teacher_curve.png")
-    return names
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return f"{value:.4g}" if abs(value) < 1 else f"{value:.2f}"
-    return str(value)
+    logs = run_path / "logs"
+    score_csv = next(logs.rglob("score/mean.csv"), None) if logs.exists() else None
+    steps, values = read_scalar_csv(score_csv)
+    names.append(
+        curve_chart(
+            run_path / "teacher_curve.png",
+            [("", steps, values)],
+            xlabel="frames",
+            ylabel="episode score",
+            title="DQN teacher training",
+        )
+    )
+    return [name for name in names if name is not None]

@@ -1,8 +1,10 @@
 """``hybrid-torchrl blindtest make|serve|tally RUN``: the paper's double-blind sensitivity test.
 
-1. ``make``: anonymised, shuffled clips of every agent in ``RUN/rollouts/`` (key kept apart).
-2. ``serve``: a local web page where each participant reads the rules, sees a sample, then labels
-   every clip human or machine with an optional comment; answers go to SQLite.
+1. ``make``: anonymised, shuffled clips of every agent, from ``RUN/footage/<agent>`` (episodes
+   recorded with frames) where present, else ``RUN/rollouts/<agent>`` (key kept apart).
+2. ``serve``: a local web page where each participant reads the rules, sees a sample, may play
+   the game in the page for up to 2 minutes (Apple game, Gopher; TORCS shows its play command),
+   then labels every clip human or machine with an optional comment; answers go to SQLite.
 3. ``tally``: "identified as human (%)" per agent with a 95% Wilson interval, and the comments.
 
 ``python -m hybrid_torchrl.evaluation.blindtest.cli serve RUN`` runs the same steps without
@@ -26,7 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     commands = parser.add_subparsers(dest="blindtest_command", required=True, metavar="STEP")
 
     make = commands.add_parser("make", help="render anonymised clips of each agent")
-    make.add_argument("run", type=Path, help="run folder holding rollouts/<agent>/ datasets")
+    make.add_argument(
+        "run", type=Path, help="run folder holding footage/<agent>/ or rollouts/<agent>/ datasets"
+    )
     make.add_argument("--clips-per-agent", type=int, default=2, help="clips per agent (2)")
     make.add_argument("--seconds", type=float, default=15.0, help="seconds per clip (15)")
     make.add_argument(

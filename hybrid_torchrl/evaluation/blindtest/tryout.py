@@ -241,7 +241,8 @@ class GopherTryout:
         return browser_key_codes(atari_play._key_roles())
 
     def reset(self, seed: int) -> None:
-        self.env.set_seed(seed)
+        # The emulator was seeded when it was made; later episodes go on with its random stream
+        # (no-op starts), since a new seed would reload the ROM (about half a second).
         self._state = self.env.reset()
         self.score, self.over = 0.0, False
 
@@ -507,6 +508,8 @@ class TryoutManager:
         with self._lock:
             if token is not None and token in self._sessions:
                 session = self._sessions[token]
+                if session.game is None:
+                    raise TryoutError("your game is still starting: try again", status=409)
                 session.last_seen = now
                 return session
             if token is None or token not in self._spent:

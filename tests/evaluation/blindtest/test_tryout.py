@@ -304,3 +304,30 @@ def test_a_game_that_fails_answers_500_and_the_server_goes_on(make_run) -> None:
         failing.shutdown()
         failing.server_close()
         thread.join(timeout=10)
+
+
+def test_a_second_start_while_the_game_starts_is_refused() -> None:
+    import threading
+
+    release = threading.Event()
+
+    def slow_factory(name: str, seed: int) -> FailingGame:
+        release.wait(10)
+        return FailingGame(steps=5)
+
+    tryout, _ = manager("apple", make_game=slow_factory)
+    release.set()
+    token = tryout.start(None).token
+    tryout.stop(token)
+    release.clear()
+    started: list[object] = []
+    thread = threading.Thread(target=lambda: started.append(tryout.start(token)))
+    thread.start()
+    while tryout.active == 0:  # the slot is taken before the env starts
+        threading.Event().wait(0.01)
+    with pytest.raises(TryoutError, match="still starting") as caught:
+        tryout.start(token)
+    assert caught.value.status == 409
+    release.set()
+    thread.join(10)
+    assert started[0].token == token and tryout.step(token, [])["tick"] == 1

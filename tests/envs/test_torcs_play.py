@@ -353,6 +353,25 @@ def test_a_torcs_that_is_gone_ends_the_session_and_drops_its_episode(installatio
     assert ExpertDataset.open(tmp_path / "demo").num_episodes == 0
 
 
+@pytest.mark.torcs
+def test_3d_view_follows_the_driven_car_from_behind(installation, tmp_path):
+    import xml.etree.ElementTree as ElementTree
+
+    from hybrid_torchrl.envs.torcs.race import WATCH_CAMERA, RaceSpec, prepare_local_dir
+
+    # With obstacles the race leader is a parked car, which TORCS's view would follow.
+    prepare_local_dir(tmp_path, installation, RaceSpec(obstacles=2), gui=True)
+    tree = ElementTree.parse(tmp_path / "config" / "graph.xml")
+    screen = tree.find("section[@name='Display Mode']/section[@name='0']")
+    assert screen is not None
+    values = {e.get("name"): e.get("val") for e in screen}
+    assert values == {
+        "current driver": "hybridscr",
+        "camera head list": str(WATCH_CAMERA[0]),
+        "camera": str(WATCH_CAMERA[1]),
+    }
+
+
 def play_episodes_logged(env, source, writer, events):
     return torcs_play.play_episodes(
         env,
@@ -437,6 +456,8 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
         str(record),
         "--seconds",
         "4",
+        "--obstacles",
+        "1",  # a parked car 80 m ahead: the view must follow the driven car, not the leader
         "--player",
         "xdotool-script",
     ]
@@ -503,6 +524,7 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
     assert data.source == "human" and data.env_id == ENV_ID and data.num_episodes == 2
     assert data.metadata["policy_id"] == "xdotool-script"
     assert data.metadata["user_metadata"]["recorded_with"] == "keyboard"
+    assert data.metadata["user_metadata"]["obstacles"] == 1
     speed_x = FEATURE_SLICES["speedX"].start
     for index, sign in ((0, 1.0), (1, -1.0)):
         episode = data.episode(index)

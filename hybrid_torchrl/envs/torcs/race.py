@@ -200,7 +200,35 @@ def prepare_local_dir(
     race_path = directory / "race.xml"
     race_path.write_text(race)
     if gui:
+        _watch_driven_car(directory / "config" / "graph.xml")
         raceman = directory / "config" / "raceman"
         raceman.mkdir(parents=True, exist_ok=True)
         (raceman / "quickrace.xml").write_text(race)
     return race_path
+
+
+WATCH_CAMERA = (1, 0)
+"""(camera list, camera) of TORCS's 3D view in a person's session: a chase camera behind the car
+(seen on TORCS 1.3.7). TORCS's default, list 9, is its TV director, which jumps between
+trackside cameras: no view to drive by."""
+
+
+def _watch_driven_car(graph_xml: Path) -> None:
+    """Makes TORCS's 3D view follow the driven car from behind.
+
+    Without it TORCS follows the race leader, which is the first parked car when there are
+    obstacles, with its TV director's cameras.
+    """
+    text = graph_xml.read_text()
+    cam_list, cam = WATCH_CAMERA
+    screen = (
+        '    <section name="0">\n'
+        f'      <attstr name="current driver" val="{ROBOT_NAME}"/>\n'
+        f'      <attnum name="camera head list" val="{cam_list}"/>\n'
+        f'      <attnum name="camera" val="{cam}"/>\n'
+        "    </section>\n"
+    )
+    marker = '<section name="Display Mode">\n'
+    if marker not in text:
+        raise ValueError(f"{graph_xml} has no Display Mode section to set TORCS's camera in")
+    graph_xml.write_text(text.replace(marker, marker + screen, 1))

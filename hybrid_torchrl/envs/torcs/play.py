@@ -20,8 +20,8 @@ How a session goes:
    press Enter until the next race is on (results > Quick Race > New Race).
 5. Esc in TORCS's window opens its *Race Stopped* menu: *Restart Race* (or *Abandon Race*, then
    a new race) drops the episode in progress and records the new race as the next one.
-6. Stop with Esc in the input window, by closing it, with *Quit Game* in TORCS, or with Ctrl+C
-   in the terminal. The episode in progress is dropped (it is not a full demonstration); every
+6. Stop with Esc in the input window, by closing it, with *Quit Game* (then *Yes, Let's Quit*)
+   in TORCS's Race Stopped menu, or with Ctrl+C in the terminal. The episode in progress is dropped (it is not a full demonstration); every
    finished episode is already on disk. ``--episodes N`` stops by itself after N episodes.
 
 Episodes are not ended by going off the track (people recover), as the paper's recordings.

@@ -27,7 +27,6 @@ from hybrid_torchrl.data import ExpertDataset  # noqa: E402
 from hybrid_torchrl.envs.torcs import (  # noqa: E402
     ENV_ID,
     FEATURE_SLICES,
-    TorcsBridgeError,
     TorcsEnv,
     TorcsHumanProxy,
     TorcsNotInstalledError,
@@ -333,9 +332,9 @@ def test_a_torcs_that_is_gone_ends_the_session_and_drops_its_episode(installatio
 
     try:
         with ExpertDataset.writer(tmp_path / "demo", source="human_proxy", env_id=ENV_ID) as writer:
-            with pytest.raises(TorcsBridgeError, match="exited"):
+            with pytest.raises(torcs_play.TorcsClosed, match="TORCS exited with code -15"):
                 torcs_play.play_episodes(env, driver, episodes=0, writer=writer)
-            assert env.torcs.returncode is not None
+            assert env.torcs.returncode == -signal.SIGTERM
             # No new 3D view pops up: the session is over.
             with pytest.raises(torcs_play.TorcsClosed, match="TORCS exited"):
                 env.reset()
@@ -370,6 +369,21 @@ def test_3d_view_follows_the_driven_car_from_behind(installation, tmp_path):
         "camera head list": str(WATCH_CAMERA[0]),
         "camera": str(WATCH_CAMERA[1]),
     }
+
+
+@pytest.mark.torcs
+def test_torcs_that_cannot_start_fails_the_command(installation, monkeypatch, capsys, tmp_path):
+    import argparse
+
+    # The input window on SDL's dummy driver; TORCS on a display nobody serves.
+    number = next(n for n in range(4242, 4300) if not os.path.exists(f"/tmp/.X11-unix/X{n}"))
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setenv("DISPLAY", f":{number}")
+    args = argparse.Namespace(record=str(tmp_path / "drive"), episodes=1, seed=0, seconds=2.0)
+    assert torcs_play.play(args) == 1
+    err = capsys.readouterr().err
+    assert "TORCS exited with code 1" in err and "failed to open display" in err, err
+    assert ExpertDataset.open(tmp_path / "drive").num_episodes == 0
 
 
 def play_episodes_logged(env, source, writer, events):

@@ -39,6 +39,7 @@ import ctypes
 import ctypes.util
 import os
 import signal
+import sys
 import time
 from collections.abc import Callable, Collection, Iterator, Sequence
 from typing import Any
@@ -219,20 +220,23 @@ class KeyboardGamepadInput:
         os.environ.setdefault("SDL_JOYSTICK_ALLOW_BACKGROUND_EVENTS", "1")
         # A stable X window class, whatever the interpreter's name (tools find the window by it).
         os.environ.setdefault("SDL_VIDEO_X11_WMCLASS", WINDOW_CLASS)
+        # TORCS draws on X, so the window goes there too: without this SDL falls back to an
+        # invisible driver when $DISPLAY cannot be opened.
+        os.environ.setdefault("SDL_VIDEODRIVER", "x11")
         import pygame
 
         self.pygame = pygame
         # Display, fonts and joysticks only: the mixer would open a sound device for nothing.
-        pygame.display.init()
-        pygame.font.init()
-        pygame.joystick.init()
         try:
+            pygame.display.init()
             self.screen = pygame.display.set_mode((560, 60))
         except pygame.error as error:
             pygame.quit()
             raise ValueError(
                 f"cannot open the input window on DISPLAY={os.environ.get('DISPLAY')!r}: {error}"
             ) from error
+        pygame.font.init()
+        pygame.joystick.init()
         pygame.display.set_caption("hybrid-torchrl TORCS input (arrows / gamepad, Esc quits)")
         self.font = pygame.font.Font(None, 22)
         try:
@@ -333,15 +337,17 @@ class KeyboardGamepadInput:
 
 
 class TorcsClosed(SessionEnded):
-    """TORCS exited (a person quit it from its menu, or it crashed).
+    """TORCS exited: a person quit it from its menu (code 0), or it failed.
 
     Args:
         returncode: TORCS's exit status.
+        log_tail: the last lines TORCS printed.
     """
 
-    def __init__(self, returncode: int | None) -> None:
-        super().__init__(f"TORCS exited with code {returncode}")
+    def __init__(self, returncode: int | None, log_tail: str = "") -> None:
+        super().__init__(f"TORCS exited with code {returncode}; its log ends with:\n{log_tail}")
         self.returncode = returncode
+        self.log_tail = log_tail
 
 
 class _AttentiveLink(BridgeLink):
@@ -420,9 +426,19 @@ class _SessionEnv(TorcsEnv):
 
     def _launch(self) -> None:
         if self.torcs is not None:
-            raise TorcsClosed(self.torcs.returncode)
+            raise TorcsClosed(self.torcs.returncode, self.torcs.log_tail())
         super()._launch()
         self.torcs = self.process
+
+    def _await(self, accept: Any, timeout: float) -> Observation:
+        try:
+            return super()._await(accept, timeout)
+        except TorcsBridgeError as error:
+            # A TORCS that is gone ends the session here, before TorcsEnv would try another.
+            torcs = self.torcs
+            if torcs is not None and torcs.returncode is not None:
+                raise TorcsClosed(torcs.returncode, torcs.log_tail()) from error
+            raise
 
 
 def episode_tensordict(
@@ -630,6 +646,7 @@ def play(args: argparse.Namespace) -> int:
 
         _say(f"TORCS is starting; {WAITING_TEXT}")
         ended = "all episodes done"
+        failed: TorcsClosed | None = None
         with _stop_on_signals(devices):
             try:
                 play_episodes(
@@ -644,14 +661,10 @@ def play(args: argparse.Namespace) -> int:
                     ended = "stopped"
             except TorcsClosed as closed:
                 ended = f"TORCS exited (code {closed.returncode})"
+                # Quit Game in TORCS ends a session; any other exit is a failure to report.
+                failed = closed if closed.returncode != 0 else None
             except SessionEnded:
                 ended = "stopped"
-            except TorcsBridgeError:
-                torcs = env.torcs
-                if torcs is None or torcs.returncode is None:
-                    raise
-                # Quitting TORCS mid-race is one way to end a session.
-                ended = f"TORCS exited (code {torcs.returncode})"
     finally:
         devices.close()
         if env is not None:
@@ -665,6 +678,9 @@ def play(args: argparse.Namespace) -> int:
         )
     where = f" to {args.record}" if writer is not None else " (not recorded: no --record)"
     _say(f"{ended}: {len(summaries)} episode(s) recorded{where}")
+    if failed is not None:
+        print(f"play torcs: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -72,7 +72,8 @@ long as they like, and a TORCS that hangs is ended with Esc; one that dies is no
 
 
 class SessionEnded(Exception):
-    """The person ended the session (Esc, closed window, Ctrl+C) while TORCS was not racing."""
+    """The session is over: Esc in (or closing) the input window, or a signal (Ctrl+C), while
+    the command waited for TORCS."""
 
 
 class EpisodeAbandoned(Exception):

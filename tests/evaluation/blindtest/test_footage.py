@@ -145,3 +145,28 @@ def test_gopher_footage_then_blindtest_clips(tmp_path: Path) -> None:
         assert len(frames) > 10
         assert len({frame.tobytes() for frame in frames}) > 10
         assert not np.array_equal(frames[0][..., 0], frames[0][..., 1])
+
+
+def test_apple_has_no_footage_and_its_clips_render_from_states(tmp_path: Path) -> None:
+    from hybrid_torchrl.envs.apple.proxy import AppleHumanProxy
+    from hybrid_torchrl.trainers.reproduce import apple_task
+
+    config = load_config("apple", "smoke", ["evaluation.episodes=2", "evaluation.num_envs=2"])
+    task = apple_task(config)
+    assert task.make_footage_env is None
+    run = tmp_path / "run"
+    evaluate_policy(
+        task,
+        AppleHumanProxy(task.make_env.keywords["game"], seed=0),
+        run / "rollouts" / "human_proxy",
+        config,
+        name="human_proxy",
+        device="cpu",
+        progress=False,
+        footage_path=run / "footage" / "human_proxy",
+    )
+    assert not (run / "footage").exists()
+    kit = make_clips(run, clips_per_agent=2, seconds=2.0, seed=0, sample=False)
+    assert {kit.labels["clips"][c]["dataset"] for c in kit.clip_ids} == {"rollouts/human_proxy"}
+    frames = gif_frames(clip_file(kit.path, kit.clip_ids[0]))
+    assert len({frame.tobytes() for frame in frames}) > 1

@@ -1,12 +1,18 @@
 """``hybrid-torchrl play ENV --record PATH``: a person plays, every finished episode is recorded.
 
-Each environment provides ``play(args) -> int`` in its own package; this module only dispatches.
+Each environment provides ``play(args) -> int`` in its own package; this module dispatches to
+it and holds the recording frame the games share (:func:`record_session`).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Callable
+from typing import Any
+
+OnEpisode = Callable[[int, float], None]
+"""Called with the number and score of each finished episode."""
 
 # environment name -> module with ``play(args)`` and ``add_play_arguments(parser)``
 PLAYABLE = {
@@ -34,3 +40,50 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     return importlib.import_module(PLAYABLE[args.env]).play(args)
+
+
+def record_session(
+    args: argparse.Namespace,
+    session: Callable[[Any, OnEpisode], list[float]],
+    *,
+    env_id: str,
+    source: str,
+    metadata: dict[str, Any],
+    score_unit: str = "",
+) -> int:
+    """Runs ``session(writer, on_episode)`` with the dataset writer ``--record`` asks for.
+
+    The writer (``None`` without ``--record``) stores ``--player`` as the policy id and is
+    closed however the session ends, so every finished episode stays on disk; each episode's
+    score is printed as it ends, then the mean.
+
+    Returns:
+        The exit status (0).
+    """
+    record = getattr(args, "record", None)
+    writer = None
+    if record:
+        from hybrid_torchrl.data import ExpertDataset
+
+        writer = ExpertDataset.writer(
+            record,
+            source=source,
+            env_id=env_id,
+            policy_id=getattr(args, "player", None),
+            metadata=metadata,
+        )
+
+    def report(number: int, score: float) -> None:
+        saved = f" (saved to {record})" if record else ""
+        print(f"episode {number}: score {score:g}{score_unit}{saved}", flush=True)
+
+    try:
+        scores = session(writer, report)
+    finally:
+        if writer is not None:
+            writer.close()
+    if scores:
+        print(f"{len(scores)} episode(s), mean score {sum(scores) / len(scores):.2f}")
+    else:
+        print("no finished episode")
+    return 0

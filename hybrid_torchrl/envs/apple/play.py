@@ -300,36 +300,22 @@ def play(args: argparse.Namespace) -> int:
     Returns:
         The exit status (0).
     """
+    from hybrid_torchrl.envs.play import record_session
+
     config = AppleGameConfig()
-    record = getattr(args, "record", None)
-    episodes = int(getattr(args, "episodes", 0) or 0)
-    seed = getattr(args, "seed", 0)
-    writer = None
-    if record:
-        from hybrid_torchrl.data import ExpertDataset
-
-        writer = ExpertDataset.writer(
-            record,
-            source=SOURCE,
-            env_id=ENV_ID,
-            policy_id=getattr(args, "player", None),
-            metadata=recording_metadata(config),
-        )
-
-    def report(number: int, score: int) -> None:
-        saved = f" (saved to {record})" if record else ""
-        print(f"episode {number}: {score} apples{saved}", flush=True)
-
-    try:
-        scores = play_session(episodes=episodes, seed=seed, writer=writer, on_episode=report)
-    finally:
-        if writer is not None:
-            writer.close()
-    if scores:
-        print(f"{len(scores)} episode(s), mean score {sum(scores) / len(scores):.2f}")
-    else:
-        print("no finished episode")
-    return 0
+    return record_session(
+        args,
+        lambda writer, on_episode: play_session(
+            episodes=int(getattr(args, "episodes", 0) or 0),
+            seed=getattr(args, "seed", 0),
+            writer=writer,
+            on_episode=on_episode,
+        ),
+        env_id=ENV_ID,
+        source=SOURCE,
+        metadata=recording_metadata(config),
+        score_unit=" apples",
+    )
 
 
 def recording_metadata(config: AppleGameConfig, frame_size: int = 84) -> dict[str, Any]:

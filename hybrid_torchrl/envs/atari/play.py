@@ -302,41 +302,21 @@ def play(args: argparse.Namespace, *, key_source: KeySource | None = None) -> in
     Returns:
         The exit status (0).
     """
-    record = getattr(args, "record", None)
-    episodes = int(getattr(args, "episodes", 0) or 0)
-    seed = getattr(args, "seed", 0)
+    from hybrid_torchrl.envs.play import record_session
+
     max_episode_steps = int(getattr(args, "max_episode_steps", None) or DEFAULT_MAX_EPISODE_STEPS)
-    writer = None
-    if record:
-        from hybrid_torchrl.data import ExpertDataset
-
-        writer = ExpertDataset.writer(
-            record,
-            source=SOURCE,
-            env_id=GOPHER_ENV_ID,
-            policy_id=getattr(args, "player", None),
-            metadata=recording_metadata(max_episode_steps),
-        )
-
-    def report(number: int, score: float) -> None:
-        saved = f" (saved to {record})" if record else ""
-        print(f"episode {number}: score {score:.0f}{saved}", flush=True)
-
-    try:
-        scores = play_session(
-            episodes=episodes,
-            seed=seed,
+    return record_session(
+        args,
+        lambda writer, on_episode: play_session(
+            episodes=int(getattr(args, "episodes", 0) or 0),
+            seed=getattr(args, "seed", 0),
             writer=writer,
             key_source=key_source,
             max_episode_steps=max_episode_steps,
             fps=getattr(args, "fps", None),
-            on_episode=report,
-        )
-    finally:
-        if writer is not None:
-            writer.close()
-    if scores:
-        print(f"{len(scores)} episode(s), mean score {sum(scores) / len(scores):.1f}")
-    else:
-        print("no finished episode")
-    return 0
+            on_episode=on_episode,
+        ),
+        env_id=GOPHER_ENV_ID,
+        source=SOURCE,
+        metadata=recording_metadata(max_episode_steps),
+    )

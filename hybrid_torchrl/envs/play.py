@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Iterable
 from typing import Any
 
 OnEpisode = Callable[[int, float], None]
 """Called with the number and score of each finished episode."""
+
+KeySource = Callable[[], tuple[set[int], bool]]
+"""Called once per tick: returns the keys that count as pressed and whether to quit."""
 
 # environment name -> module with ``play(args)`` and ``add_play_arguments(parser)``
 PLAYABLE = {
@@ -87,3 +90,42 @@ def record_session(
     else:
         print("no finished episode")
     return 0
+
+
+def pygame_key_source(known: Iterable[int]) -> KeySource:
+    """A :data:`KeySource` reading the pygame event queue and keyboard state.
+
+    Keys of ``known`` held now, plus any key pressed down since the last call (so a quick tap
+    between ticks counts). Esc, or closing the window, asks to quit.
+    """
+    import pygame
+
+    known = tuple(known)
+
+    def poll() -> tuple[set[int], bool]:
+        tapped: set[int] = set()
+        quit_requested = False
+        for event in pygame.event.get():
+            if event.type == pygame.QUIT:
+                quit_requested = True
+            elif event.type == pygame.KEYDOWN:
+                if event.key == pygame.K_ESCAPE:
+                    quit_requested = True
+                tapped.add(event.key)
+        held = pygame.key.get_pressed()
+        return {key for key in known if held[key]} | tapped, quit_requested
+
+    return poll
+
+
+def scripted_keys(sequence: Iterable[Collection[int]]) -> KeySource:
+    """A :data:`KeySource` that replays ``sequence`` (one set of keys per tick), then quits."""
+    iterator = iter(sequence)
+
+    def poll() -> tuple[set[int], bool]:
+        try:
+            return set(next(iterator)), False
+        except StopIteration:
+            return set(), True
+
+    return poll

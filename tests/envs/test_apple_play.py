@@ -19,8 +19,8 @@ from hybrid_torchrl.envs.apple.play import (  # noqa: E402
     keys_to_action,
     play_session,
     recording_metadata,
-    scripted_keys,
 )
+from hybrid_torchrl.envs.play import scripted_keys  # noqa: E402
 
 
 @pytest.mark.parametrize(

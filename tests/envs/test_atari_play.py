@@ -31,8 +31,8 @@ from hybrid_torchrl.envs.atari.play import (  # noqa: E402
     add_play_arguments,
     keys_to_action,
     play,
-    scripted_keys,
 )
+from hybrid_torchrl.envs.play import scripted_keys  # noqa: E402
 
 
 @pytest.mark.parametrize(

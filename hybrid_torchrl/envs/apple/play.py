@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Collection
 from typing import Any
 
 import numpy as np
@@ -26,11 +26,10 @@ from tensordict import TensorDict
 
 from hybrid_torchrl.envs.apple.game import ACTION_NAMES, REST, AppleGameConfig, action_index
 from hybrid_torchrl.envs.apple.gym_env import ENV_ID, AppleGameGymEnv
+from hybrid_torchrl.envs.play import KeySource
+from hybrid_torchrl.envs.play import pygame_key_source as keyboard_source
 
 SOURCE = "human"
-
-KeySource = Callable[[], tuple[set[int], bool]]
-"""Called once per tick: returns the keys that count as pressed and whether to quit."""
 
 
 def _key_directions() -> dict[int, tuple[int, int]]:
@@ -81,29 +80,10 @@ def keys_to_action(pressed: Collection[int]) -> int:
 
 
 def pygame_key_source() -> KeySource:
-    """A :data:`KeySource` reading the pygame event queue and keyboard state.
-
-    Keys held now, plus keys pressed down since the last call (so a quick tap between ticks
-    counts). Esc, or closing the window, asks to quit.
-    """
+    """The keyboard, through pygame: this game's keys held, and any key tapped between ticks."""
     import pygame
 
-    known = tuple(_key_directions()) + (pygame.K_SPACE,)
-
-    def poll() -> tuple[set[int], bool]:
-        tapped: set[int] = set()
-        quit_requested = False
-        for event in pygame.event.get():
-            if event.type == pygame.QUIT:
-                quit_requested = True
-            elif event.type == pygame.KEYDOWN:
-                if event.key == pygame.K_ESCAPE:
-                    quit_requested = True
-                tapped.add(event.key)
-        held = pygame.key.get_pressed()
-        return {key for key in known if held[key]} | tapped, quit_requested
-
-    return poll
+    return keyboard_source((*_key_directions(), pygame.K_SPACE))
 
 
 class _Window:
@@ -331,16 +311,3 @@ def recording_metadata(config: AppleGameConfig, frame_size: int = 84) -> dict[st
         },
         "recorded_with": "keyboard",
     }
-
-
-def scripted_keys(sequence: Iterable[Collection[int]]) -> KeySource:
-    """A :data:`KeySource` that replays ``sequence`` (one set of keys per tick), then quits."""
-    iterator = iter(sequence)
-
-    def poll() -> tuple[set[int], bool]:
-        try:
-            return set(next(iterator)), False
-        except StopIteration:
-            return set(), True
-
-    return poll

@@ -20,7 +20,7 @@ and under ``"next"`` the observation, ``"reward"`` (real game score), ``"done"``
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Collection
 from typing import Any
 
 import numpy as np
@@ -41,6 +41,8 @@ from hybrid_torchrl.envs.atari.constants import (
     UPFIRE,
 )
 from hybrid_torchrl.envs.atari.env import make_gopher_env
+from hybrid_torchrl.envs.play import KeySource
+from hybrid_torchrl.envs.play import pygame_key_source as keyboard_source
 
 SOURCE = "human"
 """Recordings made here come from a person at the keyboard."""
@@ -50,9 +52,6 @@ AGENT_STEPS_PER_SECOND = 15
 
 SCALE = 3
 """Window pixels per Atari pixel."""
-
-KeySource = Callable[[], tuple[set[int], bool]]
-"""Called once per tick: returns the keys that count as pressed and whether to quit."""
 
 
 def _key_roles() -> dict[int, str]:
@@ -95,42 +94,9 @@ def keys_to_action(pressed: Collection[int]) -> int:
 
 
 def pygame_key_source() -> KeySource:
-    """A :data:`KeySource` reading the pygame event queue and keyboard state.
+    """The keyboard, through pygame: this game's keys held, and any key tapped between ticks."""
 
-    Keys held now, plus keys pressed down since the last call (so a quick tap between ticks
-    counts). Esc, or closing the window, asks to quit.
-    """
-    import pygame
-
-    known = tuple(_key_roles())
-
-    def poll() -> tuple[set[int], bool]:
-        tapped: set[int] = set()
-        quit_requested = False
-        for event in pygame.event.get():
-            if event.type == pygame.QUIT:
-                quit_requested = True
-            elif event.type == pygame.KEYDOWN:
-                if event.key == pygame.K_ESCAPE:
-                    quit_requested = True
-                tapped.add(event.key)
-        held = pygame.key.get_pressed()
-        return {key for key in known if held[key]} | tapped, quit_requested
-
-    return poll
-
-
-def scripted_keys(sequence: Iterable[Collection[int]]) -> KeySource:
-    """A :data:`KeySource` that replays ``sequence`` (one set of keys per tick), then quits."""
-    iterator = iter(sequence)
-
-    def poll() -> tuple[set[int], bool]:
-        try:
-            return set(next(iterator)), False
-        except StopIteration:
-            return set(), True
-
-    return poll
+    return keyboard_source(_key_roles())
 
 
 class _Window:

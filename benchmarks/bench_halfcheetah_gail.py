@@ -52,6 +52,7 @@ from halfcheetah.pipeline import (
     Budget,
     HumanProxyPolicy,
     budget_dict,
+    compare_replays,
     evaluate,
     expert_config,
     export_transitions,
@@ -76,16 +77,16 @@ PUBLISHED = 0.963
 """imitation's published GAIL normalised score on seals/HalfCheetah-v1 (its benchmark table)."""
 SOURCES = ("rl_expert", "human_proxy")
 QUICK = {
-    "expert_steps": 600,
-    "expert_warmup": 400,
+    "expert_steps": 400,
+    "expert_warmup": 300,
     "expert_hidden": [32, 32],
     "demo_episodes": 2,
     # two discriminator rounds: after one, every alpha's policy is still the same (the
     # discriminator that scored its batches had not been trained yet)
-    "gail_steps": 768,
-    "frames_per_batch": 128,
+    "gail_steps": 384,
+    "frames_per_batch": 64,
     "eval_episodes": 1,
-    "episode_steps": 200,
+    "episode_steps": 100,
 }
 
 
@@ -250,6 +251,28 @@ def _train_ours(
     }
 
 
+def task_order(alphas: list[float], sources: list[str]) -> list[tuple[str, Any]]:
+    """The GAIL trainings in the order they run: each pair on the same demonstrations first
+    (ours at alpha 0 with imitation on ``human_proxy``, ours at alpha 1 with imitation on
+    ``rl_expert``), then the runs without a partner.
+
+    Returns:
+        ``("ours", alpha)`` and ``("imitation", source)`` items.
+    """
+    partner = {0.0: "human_proxy", 1.0: "rl_expert"}
+    pairs: list[tuple[str, Any]] = []
+    alone: list[tuple[str, Any]] = []
+    for alpha in alphas:
+        source = partner.get(alpha)
+        if source in sources:
+            pairs += [("ours", alpha), ("imitation", source)]
+        else:
+            alone.append(("ours", alpha))
+    paired = {key for kind, key in pairs if kind == "imitation"}
+    alone += [("imitation", source) for source in sources if source not in paired]
+    return pairs + alone
+
+
 def gail_stage(
     budget: Budget,
     work: Path,
@@ -269,17 +292,7 @@ def gail_stage(
     runs.mkdir(parents=True)
     ours: dict[float, dict[str, Any]] = {}
     theirs: dict[str, dict[str, Any]] = {}
-    tasks: list[tuple[str, Any]] = []
-    paired = {0.0: "human_proxy", 1.0: "rl_expert"}
-    queued = set()
-    for alpha in budget.alphas:
-        tasks.append(("ours", alpha))
-        source = paired.get(alpha)
-        if python is not None and source in sources:
-            tasks.append(("imitation", source))
-            queued.add(source)
-    if python is not None:
-        tasks += [("imitation", source) for source in sources if source not in queued]
+    tasks = task_order(budget.alphas, sources if python is not None else [])
 
     def command(kind: str, key: Any) -> tuple[list[str], Path]:
         if kind == "imitation":
@@ -354,16 +367,15 @@ def gail_stage(
                 collect(kind, key, result_file, start(args, kind, key))
         return runs, ours, theirs
 
-    running: list[tuple[str, Any, Path, subprocess.Popen]] = []
-    pending = list(tasks)
-    while pending or running:
-        while pending and len(running) < jobs:
-            kind, key = pending.pop(0)
+    # In waves of `jobs` runs, each wave awaited whole: with the pairs first in the order, ours
+    # and imitation's on the same data start together and share the machine's load throughout.
+    for first in range(0, len(tasks), jobs):
+        wave = []
+        for kind, key in tasks[first : first + jobs]:
             args, result_file = command(kind, key)
-            running.append((kind, key, result_file, start(args, kind, key)))
-        # Wait for the oldest; with pairs queued side by side both of a pair start together.
-        kind, key, result_file, process = running.pop(0)
-        collect(kind, key, result_file, process)
+            wave.append((kind, key, result_file, start(args, kind, key)))
+        for kind, key, result_file, process in wave:
+            collect(kind, key, result_file, process)
     return runs, ours, theirs
 
 
@@ -419,28 +431,35 @@ def _run(
             f"mean return {statistics.fmean(data.episode_returns):.1f} (source label "
             f"{data.source!r})"
         )
+    # v5 (ours) and v4 (imitation's) from the same rebuilt state, with the same actions.
     steps = min(50, budget.episode_steps)
-    ours_check = replay_check(work / "export" / "rl_expert.npz", steps)
-    note(f"replay of the rl_expert actions on {ENV_ID} from the recorded state: {ours_check}")
+    demos, replays = work / "export" / "rl_expert.npz", work / "export"
+    ours_check = replay_check(demos, steps, replays / "replay_v5.npz")
+    note(f"replay of the rl_expert actions on {ENV_ID} against the recording: {ours_check}")
     if python is not None:
         check = subprocess.run(
             [
                 str(python),
                 str(IMITATION_SCRIPT),
                 "--demos",
-                str(work / "export" / "rl_expert.npz"),
+                str(demos),
                 "--replay-check",
                 str(steps),
+                "--replay-out",
+                str(replays / "replay_v4.npz"),
             ],
             capture_output=True,
             text=True,
             check=True,
             env=_thread_env(threads),
         )
+        note(f"the same on HalfCheetah-v4 (gymnasium 0.29, mujoco 2.3.7): {check.stdout.strip()}")
+        v5, v4 = replays / "replay_v5.npz", replays / "replay_v4.npz"
         note(
-            "replay of the same actions on HalfCheetah-v4 (imitation's gymnasium 0.29): "
-            f"{check.stdout.strip()} (equal errors: both versions step the same model; the error "
-            "itself comes from rebuilding the state from float32 observations)"
+            f"HalfCheetah-v5 against HalfCheetah-v4, same start and actions: "
+            f"{compare_replays(v5, v4, 5)}; {compare_replays(v5, v4)} (the same model and "
+            "equations: differences at rounding level that the chaotic gait amplifies; the drift "
+            "from the recording is the float32 rounding of the rebuilt start state)"
         )
 
     latest, ours, theirs = gail_stage(

@@ -200,3 +200,35 @@ def test_pipeline_labels_sources_and_alpha_picks_its_data(tmp_path):
     assert used[0.0]["datasets"] == {"human": str(tmp_path / "hp")}
     random_returns = pipeline.evaluate(None, budget, seed=7)
     assert random_returns == pipeline.evaluate(None, budget, seed=7)
+
+
+def test_ours_and_imitation_on_the_same_data_run_side_by_side():
+    bench = _bench_module()
+    order = bench.task_order([0.0, 0.5, 1.0], ["rl_expert", "human_proxy"])
+    assert order == [
+        ("ours", 0.0),
+        ("imitation", "human_proxy"),
+        ("ours", 1.0),
+        ("imitation", "rl_expert"),
+        ("ours", 0.5),
+    ]
+    # In waves of two, every pair starts together.
+    assert order[0:2] == [("ours", 0.0), ("imitation", "human_proxy")]
+    assert order[2:4] == [("ours", 1.0), ("imitation", "rl_expert")]
+    assert bench.task_order([0.5], []) == [("ours", 0.5)]
+    assert bench.task_order([0.5], ["rl_expert"]) == [("ours", 0.5), ("imitation", "rl_expert")]
+
+
+def test_compare_replays_reports_the_largest_differences(tmp_path):
+    obs = np.zeros((4, 17))
+    other = obs.copy()
+    other[3, 2] = 0.25
+    np.savez(tmp_path / "a.npz", obs=obs, rewards=np.zeros(4))
+    np.savez(tmp_path / "b.npz", obs=other, rewards=np.array([0.0, 0.0, -0.5, 0.0]))
+    full = pipeline.compare_replays(tmp_path / "a.npz", tmp_path / "b.npz")
+    assert full == {"steps": 4, "max_obs_difference": 0.25, "max_reward_difference": 0.5}
+    first = pipeline.compare_replays(tmp_path / "a.npz", tmp_path / "b.npz", 2)
+    assert first == {"steps": 2, "max_obs_difference": 0.0, "max_reward_difference": 0.0}
+    np.savez(tmp_path / "c.npz", obs=obs[:3], rewards=np.zeros(3))
+    with pytest.raises(ValueError, match="differ in length"):
+        pipeline.compare_replays(tmp_path / "a.npz", tmp_path / "c.npz")

@@ -19,8 +19,9 @@ tanh layers for the policy and the value; the discriminator (imitation's ``Basic
 (3e-4) on ``frames_per_batch`` expert and as many policy pairs after every ``g_step`` PPO batches
 (``gen_train_timesteps = g_step * n_steps``, ``n_disc_updates_per_round = 1``).
 
-``--replay-check`` instead replays the first recorded episode's actions from its first state on
-``HalfCheetah-v4`` and prints the largest observation and reward differences (JSON).
+``--replay-check STEPS`` instead replays the first recorded episode's actions from its first
+state on ``HalfCheetah-v4``, prints the largest observation and reward differences from the
+recording (JSON) and, with ``--replay-out FILE``, saves the replay for comparison with v5's.
 """
 
 from __future__ import annotations
@@ -166,8 +167,9 @@ def train(args: argparse.Namespace) -> dict:
     return result
 
 
-def replay_check(demos: Path, steps: int) -> dict:
-    """Replays the first recorded episode's actions on HalfCheetah-v4 from its first state."""
+def replay_check(demos: Path, steps: int, out: Path | None = None) -> dict:
+    """Replays the first recorded episode's actions on HalfCheetah-v4 from its first state
+    (rebuilt as ``pipeline.replay_check`` does on v5) and saves the replay to ``out``."""
     data = np.load(demos)
     env = gym.make(ENV_ID)
     env.reset(seed=0)
@@ -175,16 +177,23 @@ def replay_check(demos: Path, steps: int) -> dict:
     obs0 = data["obs"][0].astype(np.float64)
     nq = model.model.nq
     model.set_state(np.concatenate([[0.0], obs0[: nq - 1]]), obs0[nq - 1 :])
-    obs_err = rew_err = 0.0
-    steps = min(steps, int(data["obs"].shape[0]))
-    for step in range(steps):
+    observations, rewards = [], []
+    for step in range(min(steps, int(data["obs"].shape[0]))):
         obs, reward, _, _, _ = env.step(data["acts"][step])
-        obs_err = max(obs_err, float(np.abs(obs - data["next_obs"][step]).max()))
-        rew_err = max(rew_err, abs(float(reward) - float(data["rewards"][step])))
+        observations.append(obs)
+        rewards.append(float(reward))
         if data["dones"][step]:
             break
     env.close()
-    return {"steps": steps, "max_obs_error": obs_err, "max_reward_error": rew_err}
+    observations, rewards = np.asarray(observations), np.asarray(rewards)
+    if out is not None:
+        np.savez(out, obs=observations, rewards=rewards)
+    count = len(rewards)
+    return {
+        "steps": count,
+        "max_obs_error": float(np.abs(observations - data["next_obs"][:count]).max()),
+        "max_reward_error": float(np.abs(rewards - data["rewards"][:count]).max()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,11 +208,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--replay-check", type=int, default=0, metavar="STEPS")
+    parser.add_argument("--replay-out", help="where --replay-check saves its replay (.npz)")
     args = parser.parse_args(argv)
     if not Path(args.demos).is_file():
         raise FileNotFoundError(f"no expert transitions at {args.demos}")
     if args.replay_check:
-        print(json.dumps(replay_check(Path(args.demos), args.replay_check)))
+        out = Path(args.replay_out) if args.replay_out else None
+        print(json.dumps(replay_check(Path(args.demos), args.replay_check, out)))
         return 0
     if not args.out:
         parser.error("--out is needed for training")

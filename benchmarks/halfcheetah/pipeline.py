@@ -61,6 +61,7 @@ __all__ = [
     "parse_alphas",
     "record_human_proxy",
     "record_rl_expert",
+    "compare_replays",
     "replay_check",
     "run_gail",
     "train_expert",
@@ -86,6 +87,7 @@ class Budget:
         episode_steps: the time limit of every episode (HalfCheetah's own is 1000).
         alphas: the MixedGAILLoss alphas to train.
         seed: seed of everything.
+        g_step: PPO batches per discriminator update (OpenAI Baselines' GAIL default 3).
     """
 
     expert_steps: int = 40_000
@@ -431,15 +433,22 @@ def export_transitions(dataset: ExpertDataset, path: Path) -> dict[str, Any]:
     return summary
 
 
-def replay_check(path: Path, steps: int) -> dict[str, float]:
+def replay_check(path: Path, steps: int, out: Path | None = None) -> dict[str, float]:
     """Replays the first recorded episode's actions in ``HalfCheetah-v5`` from its first state.
 
     The state is rebuilt from the first observation (``qpos[1:]``, ``qvel``; the x position is not
-    observed and moves nothing but itself). ``imitation_gail.py --replay-check`` does the same on
-    ``HalfCheetah-v4``: together they show whether the two versions' dynamics agree.
+    observed and moves nothing but itself), so the replay drifts from the recording by the float32
+    rounding of that observation, amplified by the chaotic gait. ``imitation_gail.py
+    --replay-check`` replays the same actions from the same rebuilt state on ``HalfCheetah-v4``:
+    comparing the two replays with :func:`compare_replays` isolates the versions' dynamics.
+
+    Args:
+        path: the ``.npz`` of :func:`export_transitions`.
+        steps: steps to replay (at most the first episode's).
+        out: where to save the replayed ``obs`` and ``rewards`` (``.npz``), if given.
 
     Returns:
-        the largest absolute differences of observations and of rewards over ``steps`` steps.
+        the steps replayed and the largest absolute differences from the recording.
     """
     import gymnasium as gym
 
@@ -449,19 +458,45 @@ def replay_check(path: Path, steps: int) -> dict[str, float]:
     model = env.unwrapped
     obs0 = data["obs"][0].astype(np.float64)
     nq = model.model.nq
-    qpos = np.concatenate([[0.0], obs0[: nq - 1]])
-    qvel = obs0[nq - 1 :]
-    model.set_state(qpos, qvel)
-    obs_err = rew_err = 0.0
-    steps = min(steps, int(data["obs"].shape[0]))
-    for step in range(steps):
+    model.set_state(np.concatenate([[0.0], obs0[: nq - 1]]), obs0[nq - 1 :])
+    observations, rewards = [], []
+    for step in range(min(steps, int(data["obs"].shape[0]))):
         obs, reward, _, _, _ = env.step(data["acts"][step])
-        obs_err = max(obs_err, float(np.abs(obs - data["next_obs"][step]).max()))
-        rew_err = max(rew_err, abs(float(reward) - float(data["rewards"][step])))
+        observations.append(obs)
+        rewards.append(float(reward))
         if data["dones"][step]:
             break
     env.close()
-    return {"steps": steps, "max_obs_error": obs_err, "max_reward_error": rew_err}
+    observations, rewards = np.asarray(observations), np.asarray(rewards)
+    if out is not None:
+        np.savez(out, obs=observations, rewards=rewards)
+    count = len(rewards)
+    return {
+        "steps": count,
+        "max_obs_error": float(np.abs(observations - data["next_obs"][:count]).max()),
+        "max_reward_error": float(np.abs(rewards - data["rewards"][:count]).max()),
+    }
+
+
+def compare_replays(first: Path, second: Path, steps: int | None = None) -> dict[str, float]:
+    """Largest differences between two replays saved by :func:`replay_check` (or imitation's),
+    over their first ``steps`` steps (all when ``None``).
+
+    Raises:
+        ValueError: the replays have different lengths.
+    """
+    a, b = np.load(first), np.load(second)
+    if a["obs"].shape != b["obs"].shape:
+        raise ValueError(
+            f"the replays differ in length: {first} has {a['obs'].shape[0]} steps, {second} "
+            f"has {b['obs'].shape[0]}"
+        )
+    count = a["obs"].shape[0] if steps is None else min(steps, a["obs"].shape[0])
+    return {
+        "steps": int(count),
+        "max_obs_difference": float(np.abs(a["obs"][:count] - b["obs"][:count]).max()),
+        "max_reward_difference": float(np.abs(a["rewards"][:count] - b["rewards"][:count]).max()),
+    }
 
 
 def imitation_policy(path: Path) -> Policy:

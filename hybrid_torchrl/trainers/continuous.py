@@ -41,7 +41,7 @@ from hybrid_torchrl.trainers.logging import make_logger
 from hybrid_torchrl.trainers.stages import (
     RunFolder,
     check_run_config,
-    copy_human_dataset,
+    human_demonstrations,
     record,
     resolve_device,
     to_dict,
@@ -181,29 +181,20 @@ def run_continuous(
             _close_logger(logger)
 
     # 1. human(-proxy) demonstrations
-    def record_human() -> dict:
-        if human_dataset is not None:
-            copied = copy_human_dataset(human_dataset, human_path, task.env_id)
-            if task.check_human is not None:
-                task.check_human(copied)
-            return {"source": "human", "copied_from": str(human_dataset)}
-        dataset = record(
-            task.make_env,
-            task.env_id,
-            task.make_human_proxy(seed),
+    stage(
+        "human",
+        lambda: human_demonstrations(
+            task,
+            human_dataset,
             human_path,
-            episodes=config.data.human_episodes,
-            source="human_proxy",
-            policy_id=f"{task.name}-human-proxy",
-            seed=seed + 1,
+            seed=seed,
             num_envs=config.data.record_envs,
-            device="cpu",
-            metadata={**metadata, **task.human_proxy_metadata},
             progress=progress,
-        )
-        return {"source": "human_proxy", "episodes": dataset.num_episodes, "frames": len(dataset)}
-
-    stage("human", record_human)
+            episodes=config.data.human_episodes,
+            metadata={**metadata, **task.human_proxy_metadata},
+            check=task.check_human,
+        ),
+    )
 
     # 2. the DDPG teacher (Table III)
     def train_teacher() -> dict:

@@ -31,7 +31,7 @@ from hybrid_torchrl.trainers.logging import make_logger
 from hybrid_torchrl.trainers.stages import (
     RunFolder,
     check_run_config,
-    copy_human_dataset,
+    human_demonstrations,
     record,
     resolve_device,
     to_dict,
@@ -111,26 +111,18 @@ def run_discrete(
     teacher_dir = run.path / "teacher"
 
     # 1. human(-proxy) demonstrations
-    def record_human() -> dict:
-        if human_dataset is not None:
-            copy_human_dataset(human_dataset, human_path, task.env_id)
-            return {"source": "human", "copied_from": str(human_dataset)}
-        record(
-            task.make_env,
-            task.env_id,
-            task.make_human_proxy(seed),
+    stage(
+        "human",
+        lambda: human_demonstrations(
+            task,
+            human_dataset,
             human_path,
-            frames=config.data.human_frames,
-            source="human_proxy",
-            policy_id=f"{task.name}-human-proxy",
-            seed=seed + 1,
+            seed=seed,
             num_envs=config.data.record_envs,
-            device="cpu",
             progress=progress,
-        )
-        return {"source": "human_proxy"}
-
-    stage("human", record_human)
+            frames=config.data.human_frames,
+        ),
+    )
 
     # 2. the DQN teacher
     # A partial, not a closure: multi-process collectors pickle it into their workers.

@@ -159,3 +159,52 @@ def copy_human_dataset(human_dataset: str | Path, human_path: Path, env_id: str)
         shutil.rmtree(human_path)
     shutil.copytree(source.path, human_path)
     return ExpertDataset.open(human_path)
+
+
+def human_demonstrations(
+    task: Any,
+    human_dataset: str | Path | None,
+    path: Path,
+    *,
+    seed: int,
+    num_envs: int,
+    progress: bool,
+    frames: int | None = None,
+    episodes: int | None = None,
+    metadata: dict | None = None,
+    check: Callable[[ExpertDataset], None] | None = None,
+) -> dict:
+    """The first stage of every chain: a person's recording (``--human``) copied in, else the
+    task's scripted human proxy recorded, labelled ``human_proxy``.
+
+    Args:
+        task: has ``name``, ``env_id``, ``make_env`` and ``make_human_proxy(seed)``.
+        human_dataset: the ``--human`` recording, or ``None`` for the proxy.
+        path: where the run keeps it (``RUN/data/human`` or ``RUN/data/human_proxy``).
+        frames, episodes: how much proxy play to record (one of them).
+        check: run on a copied recording (e.g. that its observations have the task's layout).
+
+    Returns:
+        The stage's facts for ``stages.json``.
+    """
+    if human_dataset is not None:
+        copied = copy_human_dataset(human_dataset, path, task.env_id)
+        if check is not None:
+            check(copied)
+        return {"source": "human", "copied_from": str(human_dataset)}
+    dataset = record(
+        task.make_env,
+        task.env_id,
+        task.make_human_proxy(seed),
+        path,
+        frames=frames,
+        episodes=episodes,
+        source="human_proxy",
+        policy_id=f"{task.name}-human-proxy",
+        seed=seed + 1,
+        num_envs=num_envs,
+        device="cpu",
+        metadata=metadata,
+        progress=progress,
+    )
+    return {"source": "human_proxy", "episodes": dataset.num_episodes, "frames": len(dataset)}

@@ -38,7 +38,7 @@ from hybrid_torchrl.trainers.stages import (
 )
 from hybrid_torchrl.trainers.student import load_student, train_student
 
-STAGES = ("human", "teacher", "rl_expert", "il", "hybrid", "evaluate", "report")
+STAGES = ("human", "teacher", "rl_expert", "il", "hybrid", "evaluate", "footage", "report")
 
 
 @dataclass
@@ -184,8 +184,8 @@ def run_discrete(
         )
 
     # 6. evaluation: every agent plays the same number of episodes
-    def evaluate_all() -> dict:
-        agents = {
+    def agents() -> dict[str, Callable | None]:
+        policies = {
             human_label: task.make_human_proxy(seed + 3) if human_dataset is None else None,
             "dqn": greedy(teacher),
         }
@@ -197,30 +197,50 @@ def run_discrete(
                 run.path / "students" / name,
                 device=device,
             )
-            agents[name] = greedy_student(student)
-        for name, policy in agents.items():
+            policies[name] = greedy_student(student)
+        return policies
+
+    def evaluate_all() -> dict:
+        policies = agents()
+        for name, policy in policies.items():
             if policy is None:
                 continue  # real human play is evaluated from its recorded episodes
             path = run.path / "rollouts" / name
-            footage = run.path / "footage" / name
-            for folder in (path, footage):
-                if folder.exists():
-                    shutil.rmtree(folder)
-            evaluate_policy(
+            if path.exists():
+                shutil.rmtree(path)
+            evaluate_policy(task, policy, path, config, name=name, device=device, progress=progress)
+        return {"agents": list(policies)}
+
+    stage("evaluate", evaluate_all)
+
+    # 7. footage for the blind test: a few episodes per agent with frames a person can judge.
+    # A stage of its own, so that a run finished before it existed gains it on resume.
+    def footage_all() -> dict:
+        if task.make_footage_env is None:
+            return {"agents": [], "why": "the clips render from the rollouts' compact state"}
+        recorded = []
+        for name, policy in agents().items():
+            path = run.path / "footage" / name
+            if policy is None:
+                continue
+            if path.exists():
+                shutil.rmtree(path)
+            record_footage(
                 task,
                 policy,
                 path,
                 config,
                 name=name,
+                source="human_proxy" if name == "human_proxy" else "agent",
                 device=device,
                 progress=progress,
-                footage_path=footage,
             )
-        return {"agents": list(agents)}
+            recorded.append(name)
+        return {"agents": recorded}
 
-    stage("evaluate", evaluate_all)
+    stage("footage", footage_all)
 
-    # 7. the report
+    # 8. the report
     stage(
         "report",
         lambda: write_report(
@@ -246,37 +266,20 @@ def evaluate_policy(
     device: str,
     episodes: int | None = None,
     progress: bool = True,
-    footage_path: Path | None = None,
 ) -> ExpertDataset:
     """Records ``policy``'s evaluation episodes at ``path``: every agent plays the same games
     (the run's evaluation seed) and the rollouts keep what the report reads.
 
-    With ``footage_path`` and a task that has ``make_footage_env``, it also records
-    ``config.evaluation.clip_episodes`` episodes with frames there, each cut after
-    ``task.footage_seconds`` of play (same games, same source label as the rollouts).
-
     Returns:
         The rollouts dataset.
     """
-    source = "human_proxy" if name == "human_proxy" else "agent"
-    if footage_path is not None and task.make_footage_env is not None:
-        record_footage(
-            task,
-            policy,
-            footage_path,
-            config,
-            name=name,
-            source=source,
-            device=device,
-            progress=progress,
-        )
     return record(
         task.make_env,
         task.env_id,
         policy,
         path,
         episodes=config.evaluation.episodes if episodes is None else episodes,
-        source=source,
+        source="human_proxy" if name == "human_proxy" else "agent",
         policy_id=name,
         seed=config.seed + 1000,
         num_envs=config.evaluation.num_envs,

@@ -15,6 +15,7 @@ import pytest
 
 from hybrid_torchrl.cli import main
 from hybrid_torchrl.data import ExpertDataset
+from hybrid_torchrl.trainers.pipeline import STAGES
 
 CLI = [sys.executable, "-m", "hybrid_torchrl.cli"]
 
@@ -58,7 +59,7 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
     assert "human: already finished, skipped" in result.stdout
     after = _ledger(run)
     assert after["human"] == before["human"]  # not redone
-    assert set(after) == {"human", "teacher", "rl_expert", "il", "hybrid", "evaluate", "report"}
+    assert tuple(after) == STAGES
 
     with (run / "results.csv").open() as file:
         rows = {row["agent"]: row for row in csv.DictReader(file)}

@@ -128,7 +128,8 @@ def _segment_frames(dataset: ExpertDataset, renderer_env: str, start: int, count
     raise ValueError(
         f"dataset {dataset.path} has no 'pixels', no 'screen' with 'screen_palette' and no "
         "'state' key to make frames from (Gopher rollouts keep no frames: record footage, "
-        "RUN/footage/<agent>, with the evaluation stage)"
+        "RUN/footage/<agent>: re-run `hybrid-torchrl reproduce` on the run folder, whose footage "
+        "stage records it)"
     )
 
 

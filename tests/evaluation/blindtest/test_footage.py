@@ -22,7 +22,7 @@ pytest.importorskip("ale_py")
 from hybrid_torchrl.envs.atari.proxy import GopherHumanProxy  # noqa: E402
 from hybrid_torchrl.envs.atari.screen import ScreenTransform, screen_rgb  # noqa: E402
 from hybrid_torchrl.trainers.config import load_config  # noqa: E402
-from hybrid_torchrl.trainers.pipeline import evaluate_policy  # noqa: E402
+from hybrid_torchrl.trainers.pipeline import evaluate_policy, record_footage  # noqa: E402
 from hybrid_torchrl.trainers.reproduce import gopher_task  # noqa: E402
 
 
@@ -101,14 +101,18 @@ def test_gopher_footage_then_blindtest_clips(tmp_path: Path) -> None:
     agents = {"human_proxy": GopherHumanProxy(seed=3), "dqn": RandomPolicy(seed=4)}
     for name, policy in agents.items():
         evaluate_policy(
+            task, policy, run / "rollouts" / name, config, name=name, device="cpu", progress=False
+        )
+        source = "human_proxy" if name == "human_proxy" else "agent"
+        record_footage(
             task,
             policy,
-            run / "rollouts" / name,
+            run / "footage" / name,
             config,
             name=name,
+            source=source,
             device="cpu",
             progress=False,
-            footage_path=run / "footage" / name,
         )
 
     for name in agents:
@@ -155,15 +159,22 @@ def test_apple_has_no_footage_and_its_clips_render_from_states(tmp_path: Path) -
     task = apple_task(config)
     assert task.make_footage_env is None
     run = tmp_path / "run"
+    policy = AppleHumanProxy(task.make_env.keywords["game"], seed=0)
     evaluate_policy(
         task,
-        AppleHumanProxy(task.make_env.keywords["game"], seed=0),
+        policy,
         run / "rollouts" / "human_proxy",
         config,
         name="human_proxy",
         device="cpu",
         progress=False,
-        footage_path=run / "footage" / "human_proxy",
+    )
+    footage = run / "footage" / "human_proxy"
+    assert (
+        record_footage(
+            task, policy, footage, config, name="human_proxy", source="human_proxy", device="cpu"
+        )
+        is None
     )
     assert not (run / "footage").exists()
     kit = make_clips(run, clips_per_agent=2, seconds=2.0, seed=0, sample=False)

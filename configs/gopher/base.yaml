@@ -39,6 +39,7 @@ dqn:
   hidden: [512]
   obs_key: observation
   loss_function: l2
+  reward_clip: 1.0        # DeepMind's DQN: the learner sees rewards clipped to [-1, 1]
   checkpoint_every: 100000
 student:
   alpha: 0.8              # paper IV-B

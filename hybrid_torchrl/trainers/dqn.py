@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+from torchrl.envs import EnvBase, ExplorationType, RewardClipping, set_exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import Logger
@@ -51,6 +51,10 @@ class DQNConfig:
     obs_key: str = "observation"
     """Which observation the teacher sees: the frames or a compact ``"state"``."""
     loss_function: str = "l2"
+    reward_clip: float = 0.0
+    """Clip the rewards the learner sees to ``[-reward_clip, reward_clip]`` (0: off). DeepMind's
+    Atari DQN, which Table I follows, clips to 1: Gopher's raw 20- and 100-point rewards make
+    squared TD errors swing by orders of magnitude. Datasets and scores keep the real rewards."""
     checkpoint_every: int = 50_000
     """Frames between checkpoints."""
 
@@ -77,6 +81,8 @@ class DQNConfig:
             )
         if self.lr <= 0:
             raise ValueError(f"dqn.lr must be > 0, got {self.lr}")
+        if self.reward_clip < 0:
+            raise ValueError(f"dqn.reward_clip must be >= 0 (0: off), got {self.reward_clip}")
         if self.frames_per_batch % self.num_envs:
             raise ValueError(
                 f"dqn.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
@@ -173,6 +179,12 @@ def train_dqn(
         buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.buffer_size, device=device),
             batch_size=config.batch_size,
+            # On sampling: the buffer keeps the real rewards, the learner sees them clipped.
+            transform=RewardClipping(
+                -config.reward_clip, config.reward_clip, in_keys=[("next", "reward")]
+            )
+            if config.reward_clip
+            else None,
         )
         score_hook = ScoreHook(logger=logger)
         bar = tqdm(

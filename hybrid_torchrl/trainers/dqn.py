@@ -90,6 +90,18 @@ class DQNConfig:
             )
 
 
+def make_replay_buffer(config: DQNConfig, device: str | torch.device) -> TensorDictReplayBuffer:
+    """The teacher's replay buffer: ``config.buffer_size`` transitions, minibatches of
+    ``config.batch_size``. With ``config.reward_clip`` it keeps the real rewards and hands the
+    learner clipped ones (torchrl's ``RewardClipping`` as a sampling transform)."""
+    clip = config.reward_clip
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(config.buffer_size, device=device),
+        batch_size=config.batch_size,
+        transform=RewardClipping(-clip, clip, in_keys=[("next", "reward")]) if clip else None,
+    )
+
+
 def make_q_network(env: EnvBase, obs_key: str, hidden: list[int]) -> QValueActor:
     """A :class:`QValueActor` over the env's ``obs_key``, writing ``"action_value"``."""
     obs_shape = env.observation_spec[obs_key].shape[env.batch_dims :]
@@ -176,16 +188,7 @@ def train_dqn(
             # Until learning starts, the collector acts at random (Table I's observed frames).
             init_random_frames=max(0, config.learning_starts - frames_done),
         )
-        buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.buffer_size, device=device),
-            batch_size=config.batch_size,
-            # On sampling: the buffer keeps the real rewards, the learner sees them clipped.
-            transform=RewardClipping(
-                -config.reward_clip, config.reward_clip, in_keys=[("next", "reward")]
-            )
-            if config.reward_clip
-            else None,
-        )
+        buffer = make_replay_buffer(config, device)
         score_hook = ScoreHook(logger=logger)
         bar = tqdm(
             total=config.total_frames,

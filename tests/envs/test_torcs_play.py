@@ -247,6 +247,8 @@ def test_x_keyboard_sees_keys_held_in_any_window(virtual_display, tmp_path):
 
 def test_signals_end_the_session_like_escape():
     devices = type("Devices", (), {"quit": False})()
+    # Whatever handled SIGTERM before (another library may have installed one) is restored.
+    before = signal.getsignal(signal.SIGTERM)
     with torcs_play._stop_on_signals(devices):
         os.kill(os.getpid(), signal.SIGTERM)
         os.kill(os.getpid(), signal.SIGTERM)  # the same kill sent to the process group
@@ -256,7 +258,7 @@ def test_signals_end_the_session_like_escape():
         with pytest.raises(KeyboardInterrupt):  # a person insisting
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.5)
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_play_options_reach_the_command():

@@ -35,6 +35,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
+from replay import replay_actions  # this script's folder is on sys.path when it runs
 
 ENV_ID = "HalfCheetah-v4"
 
@@ -170,30 +171,7 @@ def train(args: argparse.Namespace) -> dict:
 def replay_check(demos: Path, steps: int, out: Path | None = None) -> dict:
     """Replays the first recorded episode's actions on HalfCheetah-v4 from its first state
     (rebuilt as ``pipeline.replay_check`` does on v5) and saves the replay to ``out``."""
-    data = np.load(demos)
-    env = gym.make(ENV_ID)
-    env.reset(seed=0)
-    model = env.unwrapped
-    obs0 = data["obs"][0].astype(np.float64)
-    nq = model.model.nq
-    model.set_state(np.concatenate([[0.0], obs0[: nq - 1]]), obs0[nq - 1 :])
-    observations, rewards = [], []
-    for step in range(min(steps, int(data["obs"].shape[0]))):
-        obs, reward, _, _, _ = env.step(data["acts"][step])
-        observations.append(obs)
-        rewards.append(float(reward))
-        if data["dones"][step]:
-            break
-    env.close()
-    observations, rewards = np.asarray(observations), np.asarray(rewards)
-    if out is not None:
-        np.savez(out, obs=observations, rewards=rewards)
-    count = len(rewards)
-    return {
-        "steps": count,
-        "max_obs_error": float(np.abs(observations - data["next_obs"][:count]).max()),
-        "max_reward_error": float(np.abs(rewards - data["rewards"][:count]).max()),
-    }
+    return replay_actions(ENV_ID, demos, steps, out)
 
 
 def main(argv: list[str] | None = None) -> int:

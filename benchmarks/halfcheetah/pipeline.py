@@ -44,6 +44,7 @@ from torchrl.envs import (
     set_exploration_type,
 )
 
+from halfcheetah.replay import replay_actions
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.trainers.ddpg import DDPGConfig, deterministic, train_ddpg
 from hybrid_torchrl.trainers.gail import GAILConfig, train_gail
@@ -450,32 +451,7 @@ def replay_check(path: Path, steps: int, out: Path | None = None) -> dict[str, f
     Returns:
         the steps replayed and the largest absolute differences from the recording.
     """
-    import gymnasium as gym
-
-    data = np.load(path)
-    env = gym.make(ENV_ID)
-    env.reset(seed=0)
-    model = env.unwrapped
-    obs0 = data["obs"][0].astype(np.float64)
-    nq = model.model.nq
-    model.set_state(np.concatenate([[0.0], obs0[: nq - 1]]), obs0[nq - 1 :])
-    observations, rewards = [], []
-    for step in range(min(steps, int(data["obs"].shape[0]))):
-        obs, reward, _, _, _ = env.step(data["acts"][step])
-        observations.append(obs)
-        rewards.append(float(reward))
-        if data["dones"][step]:
-            break
-    env.close()
-    observations, rewards = np.asarray(observations), np.asarray(rewards)
-    if out is not None:
-        np.savez(out, obs=observations, rewards=rewards)
-    count = len(rewards)
-    return {
-        "steps": count,
-        "max_obs_error": float(np.abs(observations - data["next_obs"][:count]).max()),
-        "max_reward_error": float(np.abs(rewards - data["rewards"][:count]).max()),
-    }
+    return replay_actions(ENV_ID, path, steps, out)
 
 
 def compare_replays(first: Path, second: Path, steps: int | None = None) -> dict[str, float]:

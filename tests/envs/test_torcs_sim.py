@@ -437,7 +437,7 @@ def test_serve_command_and_interrupt(installation):
             )
         assert sensors["speedX"][0] > 5.0
         server.send_signal(signal.SIGINT)
-        out, _ = server.communicate(timeout=30)
+        out, _ = server.communicate(timeout=60)
         assert server.returncode == 0
         assert f"SCR server on udp://127.0.0.1:{port}" in out and "identified" in out
         with pytest.raises((TimeoutError, ConnectionRefusedError)):

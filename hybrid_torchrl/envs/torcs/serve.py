@@ -9,6 +9,7 @@ answer, so it runs exactly as fast as the client.
 
 from __future__ import annotations
 
+import signal
 import socket
 import time
 from collections.abc import Callable
@@ -78,6 +79,11 @@ def serve(
         f"{spec.obstacles} obstacle(s), {spec.races} race(s); TORCS log: {process.log_path}"
     )
     shown = 0
+    # Ctrl-C and a plain `kill` both stop it cleanly, even when it was started with SIGINT
+    # ignored (as a non-interactive shell starts background jobs).
+    previous = {
+        signum: signal.signal(signum, _interrupt) for signum in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         while process.alive():
             time.sleep(0.5)
@@ -93,6 +99,12 @@ def serve(
         return 0
     finally:
         process.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _show_robot_lines(process: TorcsProcess, shown: int, log: Callable[[str], None]) -> int:

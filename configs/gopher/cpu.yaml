@@ -3,8 +3,9 @@
 #   of batch 32 per 16 agent steps, epsilon annealed over 100k steps. The learner sets the pace:
 #   one update of the Nature CNN cost 60 to 100 ms of one core here (measured under load), so
 #   its 15.6k updates need 15 to 25 core-minutes. Measured on 2026-12-14: 2375 s wall beside
-#   other jobs, and the greedy teacher then scored 358.7 +- 103 per episode (31 episodes), not
-#   above random play (about 420): this budget is too small for Gopher's DQN;
+#   other jobs, and the greedy teacher then scored 358.7 +- 103 per episode (31 episodes)
+#   against 296.9 +- 194.5 for random play (32 episodes, same cap): barely above random, so this
+#   budget is too small for Gopher's DQN;
 # - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;
 # - students keep the paper's 50,000 / 5,000 split but train 3 epochs;
 # - evaluation plays 30 episodes per agent, each cut at 4,500 steps (5 minutes of play).

@@ -26,7 +26,7 @@ from tensordict import TensorDict
 
 from hybrid_torchrl.envs.apple.game import ACTION_NAMES, REST, AppleGameConfig, action_index
 from hybrid_torchrl.envs.apple.gym_env import ENV_ID, AppleGameGymEnv
-from hybrid_torchrl.envs.play import KeySource
+from hybrid_torchrl.envs.play import KeySource, record_session
 from hybrid_torchrl.envs.play import pygame_key_source as keyboard_source
 
 SOURCE = "human"
@@ -280,8 +280,6 @@ def play(args: argparse.Namespace) -> int:
     Returns:
         The exit status (0).
     """
-    from hybrid_torchrl.envs.play import record_session
-
     config = AppleGameConfig()
     return record_session(
         args,

@@ -41,7 +41,7 @@ from hybrid_torchrl.envs.atari.constants import (
     UPFIRE,
 )
 from hybrid_torchrl.envs.atari.env import make_gopher_env
-from hybrid_torchrl.envs.play import KeySource
+from hybrid_torchrl.envs.play import KeySource, record_session
 from hybrid_torchrl.envs.play import pygame_key_source as keyboard_source
 
 SOURCE = "human"
@@ -268,8 +268,6 @@ def play(args: argparse.Namespace, *, key_source: KeySource | None = None) -> in
     Returns:
         The exit status (0).
     """
-    from hybrid_torchrl.envs.play import record_session
-
     max_episode_steps = int(getattr(args, "max_episode_steps", None) or DEFAULT_MAX_EPISODE_STEPS)
     return record_session(
         args,

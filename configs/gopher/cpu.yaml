@@ -1,13 +1,15 @@
 # Trains here on 2 CPU cores. What differs from the paper, and why:
-# - the DQN teacher trains for 250k agent steps (1M frames) instead of 10M frames: one update
-#   of batch 32 per 16 agent steps, epsilon annealed over 100k steps. The learner sets the pace:
-#   one update of the Nature CNN cost 60 to 100 ms of one core here (measured under load), so
-#   its 15.6k updates need 15 to 25 core-minutes. Measured on 2026-12-14: 2375 s wall beside
-#   other jobs, and the greedy teacher then scored 358.7 +- 103 per episode (31 episodes)
-#   against 296.9 +- 194.5 for random play (32 episodes, same cap): barely above random, so this
-#   budget is too small for Gopher's DQN;
+# - the DQN teacher sees the compact state that hybrid_torchrl.envs.atari.frames reads off the
+#   frames (farmer, gopher, the depth of every hole, the last action: 100 numbers) through an
+#   MLP, as the Apple game's cpu teacher sees its compact state. A Nature-CNN teacher on frames
+#   was measured here on 2026-12-14: one update of batch 32 cost 60 to 116 ms of a core, and
+#   250k agent steps (15.6k updates, 2375 s) gave a greedy teacher at 358.7 +- 103 per episode
+#   against 296.9 +- 194.5 for random play: barely above random;
+# - for that teacher: Double DQN, the Huber loss, and a lost carrot is terminal while it trains
+#   (DeepMind's DQN training conventions); recording and evaluation play whole games;
+# - the students see 4 stacked 84x84 frames, as in the paper, through the smaller torso of the
+#   first DQN paper (Mnih et al., 2013), and train 3 epochs on the paper's 50,000 / 5,000 split;
 # - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;
-# - students keep the paper's 50,000 / 5,000 split but train 3 epochs;
 # - evaluation plays 30 episodes per agent, each cut at 4,500 steps (5 minutes of play).
 defaults:
   - base
@@ -16,21 +18,30 @@ threads: 1
 env:
   game:
     max_episode_steps: 4500
+    compact_state: true
+  teacher_game:
+    terminal_on_life_loss: true
 dqn:
-  total_frames: 250000
-  lr: 2.5e-4
-  batch_size: 32
-  update_every: 16
-  buffer_size: 100000
+  total_frames: 400000
+  lr: 5.0e-4
+  batch_size: 128
+  update_every: 4
+  buffer_size: 200000
   learning_starts: 10000
-  eps_end: 0.05
-  eps_frames: 100000
+  eps_end: 0.02
+  eps_frames: 150000
   target_update_interval: 1000
   num_envs: 8
   frames_per_batch: 512
-  checkpoint_every: 25000
+  hidden: [256, 256]
+  obs_key: state
+  loss_function: smooth_l1
+  double_dqn: true
+  checkpoint_every: 50000
 student:
   epochs: 3
   lr: 2.5e-4
+  cnn: nips
+  hidden: [256]
 evaluation:
   episodes: 30

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
-from hybrid_torchrl.modules.networks import MLP, DiscretePolicyNet, Discriminator, NatureCNN
+from hybrid_torchrl.modules.networks import (
+    CNN_LAYOUTS,
+    MLP,
+    DiscretePolicyNet,
+    Discriminator,
+    NatureCNN,
+)
 
-__all__ = ["MLP", "DiscretePolicyNet", "Discriminator", "NatureCNN"]
+__all__ = ["CNN_LAYOUTS", "MLP", "DiscretePolicyNet", "Discriminator", "NatureCNN"]

@@ -8,6 +8,17 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+CNN_LAYOUTS = ("nature", "nips")
+"""The conv stacks :class:`NatureCNN` builds: Mnih et al.'s 2015 (Nature) and 2013 (NIPS) DQN."""
+
+# (width, kernel, stride) per conv layer
+_CONVS = {
+    ("nature", "full"): [(32, 8, 4), (64, 4, 2), (64, 3, 1)],
+    ("nips", "full"): [(16, 8, 4), (32, 4, 2)],
+    ("nature", "small frames"): [(32, 3, 1), (64, 3, 2), (64, 3, 1)],
+    ("nips", "small frames"): [(16, 3, 1), (32, 3, 2)],
+}
+
 
 class NatureCNN(nn.Module):
     """The DQN torso of Mnih et al. (2015), sized for any square frame.
@@ -17,21 +28,31 @@ class NatureCNN(nn.Module):
     Smaller frames (the CPU profiles) keep the layer widths with kernels and strides scaled down
     so that the feature map stays at least 1x1.
 
+    ``layout="nips"`` builds the first DQN's smaller torso instead (Mnih et al., 2013: 16x8x8/4,
+    32x4x4/2, then 256 units in that paper): an update costs about 2.4 times less on a CPU, which
+    is what lets the Gopher ``cpu`` profile train its teacher here.
+
     Args:
         in_channels: stacked frames ``C``.
         frame_size: the frame side ``S``.
         out_features: width of the last hidden layer. Default 512.
         dropout: dropout after the hidden layer (the paper's student uses 0.5). Default 0.
+        layout: ``"nature"`` (default) or ``"nips"``, see :data:`CNN_LAYOUTS`.
     """
 
     def __init__(
-        self, in_channels: int, frame_size: int, *, out_features: int = 512, dropout: float = 0.0
+        self,
+        in_channels: int,
+        frame_size: int,
+        *,
+        out_features: int = 512,
+        dropout: float = 0.0,
+        layout: str = "nature",
     ) -> None:
         super().__init__()
-        if frame_size >= 36:
-            convs = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
-        else:
-            convs = [(32, 3, 1), (64, 3, 2), (64, 3, 1)]
+        if layout not in CNN_LAYOUTS:
+            raise ValueError(f"layout must be one of {CNN_LAYOUTS}, got {layout!r}")
+        convs = _CONVS[layout, "full" if frame_size >= 36 else "small frames"]
         layers: list[nn.Module] = []
         channels = in_channels
         for width, kernel, stride in convs:
@@ -81,7 +102,8 @@ class DiscretePolicyNet(nn.Module):
 
     ``obs_shape`` of length 3 ``(C, S, S)`` builds a :class:`NatureCNN` torso, length 1 an MLP.
     The student of the paper is this network with ``dropout=0.5``; the DQN teacher uses it with
-    no dropout, its outputs read as Q-values.
+    no dropout, its outputs read as Q-values. ``cnn`` picks the frame torso's layout
+    (:data:`CNN_LAYOUTS`); vector states ignore it.
     """
 
     def __init__(
@@ -91,13 +113,16 @@ class DiscretePolicyNet(nn.Module):
         *,
         hidden: Sequence[int] = (256, 256),
         dropout: float = 0.0,
+        cnn: str = "nature",
     ) -> None:
         super().__init__()
         obs_shape = tuple(int(s) for s in obs_shape)
         if len(obs_shape) == 3:
             if obs_shape[1] != obs_shape[2]:
                 raise ValueError(f"frames must be square [C, S, S], got {obs_shape}")
-            torso = NatureCNN(obs_shape[0], obs_shape[1], out_features=hidden[-1], dropout=dropout)
+            torso = NatureCNN(
+                obs_shape[0], obs_shape[1], out_features=hidden[-1], dropout=dropout, layout=cnn
+            )
             self.net = nn.Sequential(torso, nn.Linear(torso.out_features, n_actions))
         elif len(obs_shape) == 1:
             self.net = MLP(obs_shape[0], n_actions, hidden, dropout=dropout)

@@ -34,6 +34,9 @@ class EnvConfig:
     frame_size: int = 84
     frame_stack: int = 4
     game: dict[str, Any] = field(default_factory=dict)
+    teacher_game: dict[str, Any] = field(default_factory=dict)
+    """Game options that only the DQN teacher's training env takes, on top of ``game`` (e.g.
+    DeepMind's lost-life-is-terminal for Atari training). Recording and evaluation use ``game``."""
 
 
 @dataclass

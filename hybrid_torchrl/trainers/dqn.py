@@ -22,9 +22,11 @@ from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
 from hybrid_torchrl.collectors import CollectorConfig, make_collector
-from hybrid_torchrl.modules import DiscretePolicyNet
+from hybrid_torchrl.modules import CNN_LAYOUTS, DiscretePolicyNet
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 from hybrid_torchrl.trainers.hooks import ScoreHook
+
+LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 
 
 @dataclass
@@ -48,9 +50,14 @@ class DQNConfig:
     num_envs: int = 8
     frames_per_batch: int = 256
     hidden: list[int] = field(default_factory=lambda: [512])
+    cnn: str = "nature"
+    """Layout of the frame torso (:data:`~hybrid_torchrl.modules.CNN_LAYOUTS`)."""
     obs_key: str = "observation"
     """Which observation the teacher sees: the frames or a compact ``"state"``."""
     loss_function: str = "l2"
+    """torchrl ``DQNLoss``'s TD-error loss: ``"l2"``, ``"smooth_l1"`` (DeepMind's clipped error)."""
+    double_dqn: bool = False
+    """Double DQN targets (van Hasselt et al., 2016): the online network picks the next action."""
     reward_clip: float = 0.0
     """Clip the rewards the learner sees to ``[-reward_clip, reward_clip]`` (0: off). DeepMind's
     Atari DQN, which Table I follows, clips to 1: Gopher's raw 20- and 100-point rewards make
@@ -81,6 +88,12 @@ class DQNConfig:
             )
         if self.lr <= 0:
             raise ValueError(f"dqn.lr must be > 0, got {self.lr}")
+        if self.loss_function not in LOSS_FUNCTIONS:
+            raise ValueError(
+                f"dqn.loss_function must be one of {LOSS_FUNCTIONS}, got {self.loss_function!r}"
+            )
+        if self.cnn not in CNN_LAYOUTS:
+            raise ValueError(f"dqn.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
         if self.reward_clip < 0:
             raise ValueError(f"dqn.reward_clip must be >= 0 (0: off), got {self.reward_clip}")
         if self.frames_per_batch % self.num_envs:
@@ -102,12 +115,12 @@ def make_replay_buffer(config: DQNConfig, device: str | torch.device) -> TensorD
     )
 
 
-def make_q_network(env: EnvBase, obs_key: str, hidden: list[int]) -> QValueActor:
-    """A :class:`QValueActor` over the env's ``obs_key``, writing ``"action_value"``."""
-    obs_shape = env.observation_spec[obs_key].shape[env.batch_dims :]
+def make_q_network(env: EnvBase, config: DQNConfig) -> QValueActor:
+    """A :class:`QValueActor` over the env's ``config.obs_key``, writing ``"action_value"``."""
+    obs_shape = env.observation_spec[config.obs_key].shape[env.batch_dims :]
     n_actions = env.action_spec.space.n
-    net = DiscretePolicyNet(obs_shape, n_actions, hidden=hidden)
-    return QValueActor(net, in_keys=[obs_key], spec=env.action_spec_unbatched)
+    net = DiscretePolicyNet(obs_shape, n_actions, hidden=config.hidden, cnn=config.cnn)
+    return QValueActor(net, in_keys=[config.obs_key], spec=env.action_spec_unbatched)
 
 
 def train_dqn(
@@ -145,7 +158,7 @@ def train_dqn(
 
     # env and network
     env = make_env(config.num_envs, seed)
-    actor = make_q_network(env, config.obs_key, config.hidden).to(device)
+    actor = make_q_network(env, config).to(device)
     exploration = EGreedyModule(
         # Unbatched: the same module acts in worker processes that step fewer envs.
         env.action_spec_unbatched,
@@ -156,7 +169,12 @@ def train_dqn(
     policy = TensorDictSequential(actor, exploration)
 
     # loss, target network, optimiser
-    loss = DQNLoss(actor, loss_function=config.loss_function, delay_value=True)
+    loss = DQNLoss(
+        actor,
+        loss_function=config.loss_function,
+        delay_value=True,
+        double_dqn=config.double_dqn,
+    )
     loss.make_value_estimator(gamma=config.gamma)
     target_updater = HardUpdate(loss, value_network_update_interval=config.target_update_interval)
     optimizer = torch.optim.Adam(loss.parameters(), lr=config.lr)
@@ -189,6 +207,9 @@ def train_dqn(
             init_random_frames=max(0, config.learning_starts - frames_done),
         )
         buffer = make_replay_buffer(config, device)
+        # Only what the loss reads: a teacher on the compact state keeps no frames in memory.
+        transition_keys = [config.obs_key, ("next", config.obs_key), "action"]
+        transition_keys += [("next", key) for key in ("reward", "done", "terminated", "truncated")]
         score_hook = ScoreHook(logger=logger)
         bar = tqdm(
             total=config.total_frames,
@@ -202,7 +223,7 @@ def train_dqn(
         for batch in collector:
             frames = batch.numel()
             frames_done += frames
-            buffer.extend(batch.reshape(-1))
+            buffer.extend(batch.reshape(-1).select(*transition_keys, strict=False))
             exploration.step(frames)
             scores = score_hook(batch)
 
@@ -246,7 +267,7 @@ def train_dqn(
 
 def load_teacher(env: EnvBase, config: DQNConfig, out_dir: str | Path, device="cpu") -> QValueActor:
     """The trained teacher's greedy Q-value actor from ``out_dir/teacher.pt``."""
-    actor = make_q_network(env, config.obs_key, config.hidden).to(device)
+    actor = make_q_network(env, config).to(device)
     actor.load_state_dict(
         torch.load(Path(out_dir) / "teacher.pt", map_location=device, weights_only=True)
     )

@@ -64,6 +64,8 @@ class DiscreteTask:
             ``eval_metadata["fps"]`` steps per second).
         footage_exclude_keys: keys not kept in footage (the agent's frame stacks, and the next
             step's copy of each frame).
+        make_teacher_env: like ``make_env``, for the DQN teacher's training only (the config's
+            ``env.teacher_game``); ``None``: ``make_env``.
     """
 
     name: str
@@ -76,6 +78,7 @@ class DiscreteTask:
     make_footage_env: Callable[[int, int, str], EnvBase] | None = None
     footage_seconds: float = 60.0
     footage_exclude_keys: tuple = ("collector", "observation", ("next", "observation"))
+    make_teacher_env: Callable[[int, int, str], EnvBase] | None = None
 
 
 def run_discrete(
@@ -125,13 +128,14 @@ def run_discrete(
     )
 
     # 2. the DQN teacher
-    # A partial, not a closure: multi-process collectors pickle it into their workers.
+    # Partials, not closures: multi-process collectors pickle them into their workers.
     make_env = partial(task.make_env, device=device)
+    make_teacher_env = partial(task.make_teacher_env or task.make_env, device=device)
 
     stage(
         "teacher",
         lambda: train_dqn(
-            make_env,
+            make_teacher_env,
             config.dqn,
             teacher_dir,
             seed=seed,

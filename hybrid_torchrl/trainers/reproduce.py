@@ -44,8 +44,9 @@ def apple_task(config) -> DiscreteTask:
 
     try:
         game = AppleGameConfig(**config.env.game)
+        teacher_game = AppleGameConfig(**{**config.env.game, **config.env.teacher_game})
     except TypeError as error:
-        raise ValueError(f"env.game: {error}") from error
+        raise ValueError(f"env.game or env.teacher_game: {error}") from error
 
     # Partials of module-level functions, not closures: multi-process collectors pickle them.
     make_env = partial(
@@ -58,6 +59,7 @@ def apple_task(config) -> DiscreteTask:
         name="apple",
         env_id="HybridTorchRL/AppleGame-v0",
         make_env=make_env,
+        make_teacher_env=partial(make_env, game=teacher_game),
         make_human_proxy=lambda seed: AppleHumanProxy(game, seed=seed),
         n_actions=NUM_ACTIONS,
         # Evaluation rollouts keep the compact state, not the frames: it is enough to render
@@ -76,15 +78,20 @@ def gopher_task(config) -> DiscreteTask:
             f"env.frame_size must be 84 for Gopher (ale-py's resize), got {config.env.frame_size}"
         )
     options = dict(config.env.game)
-    try:  # a bad option fails here, at start
-        make_gopher_env(1, frame_stack=config.env.frame_stack, **options).close()
-    except TypeError as error:
-        raise ValueError(f"env.game: {error}") from error
+    teacher_options = {**options, **config.env.teacher_game}
+    for key, game_options in (("env.game", options), ("env.teacher_game", teacher_options)):
+        try:  # a bad option fails here, at start
+            make_gopher_env(1, frame_stack=config.env.frame_stack, **game_options).close()
+        except TypeError as error:
+            raise ValueError(f"{key}: {error}") from error
     make_env = partial(_gopher_env, frame_stack=config.env.frame_stack, **options)
     return DiscreteTask(
         name="gopher",
         env_id=GOPHER_ENV_ID,
         make_env=make_env,
+        make_teacher_env=partial(
+            _gopher_env, frame_stack=config.env.frame_stack, **teacher_options
+        ),
         make_human_proxy=lambda seed: GopherHumanProxy(seed=seed),
         n_actions=len(GOPHER_ACTIONS),
         # Hundreds of full-length episodes of 4x84x84 frames would not fit on disk: evaluation

@@ -16,7 +16,7 @@ from torchrl.record.loggers import Logger
 from tqdm.auto import tqdm
 
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.modules import DiscretePolicyNet
+from hybrid_torchrl.modules import CNN_LAYOUTS, DiscretePolicyNet
 from hybrid_torchrl.objectives import DistillMixLoss
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
@@ -35,6 +35,8 @@ class StudentConfig:
     train_size: int = 14_500
     test_size: int = 1_500
     hidden: list[int] = field(default_factory=lambda: [512])
+    cnn: str = "nature"
+    """Layout of the frame torso (:data:`~hybrid_torchrl.modules.CNN_LAYOUTS`)."""
     obs_key: str = "observation"
 
     def __post_init__(self) -> None:
@@ -49,11 +51,15 @@ class StudentConfig:
                 raise ValueError(f"student.{name} must be > 0, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"student.lr must be > 0, got {self.lr}")
+        if self.cnn not in CNN_LAYOUTS:
+            raise ValueError(f"student.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
 
 
 def make_student(obs_shape, n_actions: int, config: StudentConfig) -> TensorDictModule:
     """The student: logits at ``"logits"`` from ``config.obs_key``, dropout in training mode."""
-    net = DiscretePolicyNet(obs_shape, n_actions, hidden=config.hidden, dropout=config.dropout)
+    net = DiscretePolicyNet(
+        obs_shape, n_actions, hidden=config.hidden, dropout=config.dropout, cnn=config.cnn
+    )
     return TensorDictModule(net, in_keys=[config.obs_key], out_keys=["logits"])
 
 

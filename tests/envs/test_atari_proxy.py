@@ -9,13 +9,12 @@ pytest.importorskip("ale_py")
 
 from hybrid_torchrl.envs.atari import make_gopher_env  # noqa: E402
 from hybrid_torchrl.envs.atari.constants import LEFT, NOOP, RIGHT  # noqa: E402
+from hybrid_torchrl.envs.atari.frames import hole_depths, locate_sprites  # noqa: E402
 from hybrid_torchrl.envs.atari.proxy import (  # noqa: E402
     FARMER_X_RAM_INDEX,
     GOPHER_X_RAM_INDEX,
     SOURCE,
     GopherHumanProxy,
-    hole_depths,
-    locate_sprites,
 )
 
 

@@ -40,3 +40,70 @@ def test_without_reward_clip_the_learner_sees_the_real_rewards():
 def test_bad_reward_clip_is_refused_naming_the_key():
     with pytest.raises(ValueError, match="dqn.reward_clip must be >= 0"):
         DQNConfig(reward_clip=-1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"loss_function": "huber"}, "dqn.loss_function must be one of"),
+        ({"cnn": "resnet"}, "dqn.cnn must be one of"),
+    ],
+)
+def test_bad_loss_or_network_is_refused_naming_the_key(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DQNConfig(**kwargs)
+
+
+def test_nips_layout_is_the_2013_dqn_torso():
+    from torch import nn
+
+    from hybrid_torchrl.modules import DiscretePolicyNet
+
+    net = DiscretePolicyNet((4, 84, 84), 8, hidden=[256], cnn="nips")
+    convs = [m for m in net.modules() if isinstance(m, nn.Conv2d)]
+    assert [(c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (16, (8, 8), (4, 4)),
+        (32, (4, 4), (2, 2)),
+    ]
+    assert net(torch.zeros(3, 4, 84, 84, dtype=torch.uint8)).shape == (3, 8)
+    with pytest.raises(ValueError, match="layout must be one of"):
+        DiscretePolicyNet((4, 84, 84), 8, cnn="vgg")
+
+
+def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
+    pytest.importorskip("ale_py")
+    from functools import partial
+
+    from hybrid_torchrl.envs.atari import make_gopher_env
+    from hybrid_torchrl.trainers.checkpoint import load_checkpoint
+    from hybrid_torchrl.trainers.dqn import train_dqn
+
+    def make_env(num_envs, seed, **_):
+        return make_gopher_env(num_envs, seed=seed, compact_state=True, terminal_on_life_loss=True)
+
+    config = partial(
+        DQNConfig,
+        batch_size=16,
+        update_every=16,
+        buffer_size=2048,
+        learning_starts=256,
+        num_envs=2,
+        frames_per_batch=128,
+        eps_frames=512,
+        hidden=[32],
+        obs_key="state",
+        loss_function="smooth_l1",
+        double_dqn=True,
+        reward_clip=1.0,
+        checkpoint_every=256,
+    )
+    train_dqn(make_env, config(total_frames=512), tmp_path, progress=False)
+    first = load_checkpoint(tmp_path / "checkpoint.pt")
+    # Updates start with the batch that reaches learning_starts: 3 batches of 128 frames, 8 each.
+    assert (first["frames"], first["updates"]) == (512, 24)
+    # The same folder with a larger budget goes on from the checkpoint instead of restarting.
+    actor = train_dqn(make_env, config(total_frames=1024), tmp_path, progress=False)
+    second = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert (second["frames"], second["updates"]) == (1024, 24 + 4 * 8)
+    assert actor.in_keys == ["state"]
+    assert (tmp_path / "teacher.pt").exists()

@@ -46,6 +46,7 @@ def make_gopher_env(
     full_action_space: bool = False,
     max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
     num_threads: int = 0,
+    compact_state: bool = False,
 ) -> EnvBase:
     """Builds Gopher as a torchrl env with the DQN preprocessing described in this module.
 
@@ -70,6 +71,8 @@ def make_gopher_env(
         full_action_space: 18 actions instead of Gopher's 8 (see ``GOPHER_ACTIONS``).
         max_episode_steps: truncation horizon in agent steps.
         num_threads: C++ worker threads of the vector backend (``0``: one per core).
+        compact_state: also write ``"state"``, the compact vector that
+            :class:`~hybrid_torchrl.envs.atari.frames.GopherStateTransform` reads off the frames.
 
     Returns:
         An :class:`~torchrl.envs.EnvBase` whose ``"action"`` is ``Categorical(8)`` (or 18).
@@ -113,7 +116,14 @@ def make_gopher_env(
         from hybrid_torchrl.envs.atari.single import AtariSingleEnv
 
         # Seeding at construction loads the ROM once instead of twice.
-        return AtariSingleEnv(GOPHER_ROM, seed=seed, **common)
+        env = AtariSingleEnv(GOPHER_ROM, seed=seed, **common)
+        seed = None
     if seed is not None:
         env.set_seed(seed)
+    if compact_state:
+        from torchrl.envs import TransformedEnv
+
+        from hybrid_torchrl.envs.atari.frames import GopherStateTransform
+
+        env = TransformedEnv(env, GopherStateTransform())
     return env

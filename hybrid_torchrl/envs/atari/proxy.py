@@ -14,12 +14,9 @@ like a person rather than like a bot it
   it stops instead of on the exact pixel;
 - taps the shovel only some of the time when close, and now and then presses a random key.
 
-How the game state is read: the farmer is the only non-black object in the sky band (84x84 rows
-38-57); the gopher is the only dark-but-not-black object (grayscale 20-90) in the ground band
-(rows 59-79), where carrots are >= 100, soil 157 and dug-out earth 184; a hole is a column of
-dug-out earth above the tunnel (rows 65-72, 8 rows when open). To check the sprite detectors we
-located both sprites by their colours on raw RGB screens of 20,000 frames of random play and
-correlated every one of the 128 RAM bytes with their positions: RAM[0x9F] (index 31) is the
+How it reads the game off the frames is in :mod:`hybrid_torchrl.envs.atari.frames`. To check
+those sprite detectors we located both sprites by their colours on raw RGB screens of 20,000
+frames of random play and correlated every one of the 128 RAM bytes with their positions: RAM[0x9F] (index 31) is the
 farmer's x (correlation 0.9997; frame x = RAM - 4, within 1-2 px) and RAM[0xA9] (index 41) is the
 gopher's x (correlation 0.94 over all frames; the misses are frames where the gopher wraps
 around a screen edge). ``tests/envs/test_atari_proxy.py`` compares the frame detectors with
@@ -47,6 +44,16 @@ from hybrid_torchrl.envs.atari.constants import (
     RIGHTFIRE,
     UPFIRE,
 )
+from hybrid_torchrl.envs.atari.frames import (
+    COLUMN_X,
+    FARMER_MAX_X,
+    FARMER_MIN_X,
+    OPEN_HOLE_DEPTH,
+    SURFACE_ROWS,
+    gopher_pixels,
+    hole_depths_np,
+    locate_np,
+)
 
 SOURCE = "human_proxy"
 """Dataset label of everything this policy produces: a scripted proxy, never ``human``."""
@@ -57,88 +64,12 @@ FARMER_X_RAM_INDEX = 0x9F - 0x80
 GOPHER_X_RAM_INDEX = 0xA9 - 0x80
 """RAM byte holding the gopher's x position (screen x of the gopher's centre ~ value + 4)."""
 
-# Bands of the 84x84 frame: the sky where the farmer walks, everything below the surface line,
-# the grass strip (a gopher here has surfaced) and the soil that holes are dug through.
-FARMER_ROWS = slice(38, 58)
-GOPHER_ROWS = slice(59, 80)
-SURFACE_ROWS = slice(59, 65)
-SOIL_ROWS = slice(65, 73)
-FARMER_MIN_GRAY = 20
-# The gopher is dark brown (47 at its core); black (the screen between lives) is not a gopher.
-GOPHER_MIN_GRAY, GOPHER_MAX_GRAY = 20, 90
-# Soil is 157, dug-out earth 184 and their blurred edges ~165-176.
-HOLE_MIN_GRAY = 162
-OPEN_HOLE_DEPTH = SOIL_ROWS.stop - SOIL_ROWS.start
-# The farmer's body stays within these screen x (measured by walking him to both ends).
-FARMER_MIN_X, FARMER_MAX_X = 17.0, 143.0
-_COLUMN_X = ((np.arange(FRAME_SIZE) + 0.5) * (RAW_WIDTH / FRAME_SIZE)).astype(np.float32)
 _FIRING = np.isin(np.arange(len(GOPHER_ACTIONS)), [FIRE, UPFIRE, RIGHTFIRE, LEFTFIRE])
 
 # [move + 1, fire] -> action id; move is -1 (left), 0 or 1 (right).
 _ACTIONS = np.array([[LEFT, LEFTFIRE], [NOOP, FIRE], [RIGHT, RIGHTFIRE]], dtype=np.int64)
 
-# The proxy works on numpy arrays: its few dozen tiny operations per step cost ~1 us each there
-# against ~10 us as torch ops, which made it slower than the emulator it plays.
-
-
-def _check_frames(frames: torch.Tensor | np.ndarray) -> np.ndarray:
-    if tuple(frames.shape[-2:]) != (FRAME_SIZE, FRAME_SIZE):
-        raise ValueError(f"expected frames [..., 84, 84], got shape {tuple(frames.shape)}")
-    if isinstance(frames, torch.Tensor):
-        frames = frames.detach().cpu().numpy()
-    return frames
-
-
-def _mean_column_x(mask: np.ndarray) -> np.ndarray:
-    count = mask.sum(-1)
-    total = (mask * _COLUMN_X).sum(-1, dtype=np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, total / count, np.float32(np.nan)).astype(np.float32)
-
-
-def _gopher_pixels(pixels: np.ndarray) -> np.ndarray:
-    return (pixels > GOPHER_MIN_GRAY) & (pixels < GOPHER_MAX_GRAY)
-
-
-def _locate(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    farmer = frames[..., FARMER_ROWS, :].max(-2) > FARMER_MIN_GRAY
-    gopher = _gopher_pixels(frames[..., GOPHER_ROWS, :]).any(-2)
-    return _mean_column_x(farmer), _mean_column_x(gopher)
-
-
-def _depths(frames: np.ndarray) -> np.ndarray:
-    soil = frames[..., SOIL_ROWS, :]
-    # The gopher climbing a hole darkens it: count it as dug.
-    dug = (soil >= HOLE_MIN_GRAY) | _gopher_pixels(soil)
-    # Contiguous dug rows from the bottom of the soil band upwards.
-    return np.logical_and.accumulate(dug[..., ::-1, :], axis=-2).sum(-2)
-
-
-def locate_sprites(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Finds the farmer and the gopher in preprocessed Gopher frames.
-
-    Args:
-        frames: ``uint8`` grayscale frames ``[..., 84, 84]`` as the env produces them.
-
-    Returns:
-        ``(farmer_x, gopher_x)``, each ``float32`` ``[...]`` in raw screen pixels (0-160),
-        ``NaN`` where the sprite is not on screen.
-    """
-    farmer_x, gopher_x = _locate(_check_frames(frames))
-    return torch.as_tensor(farmer_x), torch.as_tensor(gopher_x)
-
-
-def hole_depths(frames: torch.Tensor) -> torch.Tensor:
-    """Measures how far up each column of soil has been dug.
-
-    Args:
-        frames: ``uint8`` grayscale frames ``[..., 84, 84]``.
-
-    Returns:
-        ``int64`` ``[..., 84]``: for each frame column, the number of dug-out rows counted
-        upwards from the tunnel; 8 means the hole is open to the surface.
-    """
-    return torch.as_tensor(_depths(_check_frames(frames)).astype(np.int64))
+# The proxy works on numpy arrays (see frames.py): as torch ops it was slower than the emulator.
 
 
 class GopherHumanProxy(TensorDictModuleBase):
@@ -234,20 +165,20 @@ class GopherHumanProxy(TensorDictModuleBase):
         In order of urgency: a gopher on the surface (bonk it), the nearest hole at least
         ``min_hole_depth`` deep (only open holes can be filled), else the gopher in its tunnel.
         """
-        farmer_x, gopher_x = _locate(frames)
-        surfaced = _gopher_pixels(frames[:, SURFACE_ROWS, :]).any(axis=(1, 2))
-        depth = _depths(frames)
+        farmer_x, gopher_x = locate_np(frames)
+        surfaced = gopher_pixels(frames[:, SURFACE_ROWS, :]).any(axis=(1, 2))
+        depth = hole_depths_np(frames)
         deep = depth >= self.min_hole_depth
         # Number the runs of adjacent deep columns, then take the run nearest the farmer.
         starts = deep.copy()
         starts[:, 1:] &= ~deep[:, :-1]
         run = np.cumsum(starts, axis=1) * deep
         near = np.where(np.isnan(farmer_x), RAW_WIDTH / 2, farmer_x)[:, None]
-        gap = np.where(deep, np.abs(_COLUMN_X - near), np.inf)
+        gap = np.where(deep, np.abs(COLUMN_X - near), np.inf)
         chosen = run[np.arange(len(run)), gap.argmin(1)]
         in_run = (run == chosen[:, None]) & deep
         with np.errstate(invalid="ignore"):
-            hole_x = (in_run * _COLUMN_X).sum(1) / in_run.sum(1)
+            hole_x = (in_run * COLUMN_X).sum(1) / in_run.sum(1)
         target_x = np.where(deep.any(1), hole_x, gopher_x)
         target_x = np.where(surfaced & ~np.isnan(gopher_x), gopher_x, target_x)
         # The gopher runs off-screen, the farmer cannot: aim at the nearest reachable point.

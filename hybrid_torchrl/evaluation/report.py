@@ -281,16 +281,28 @@ def _markdown(
         f"- teacher observation: `{config.dqn.obs_key}`; students: "
         f"{config.env.frame_stack} stacked {config.env.frame_size}x{config.env.frame_size} frames",
         f"- DQN: {config.dqn.total_frames} frames, lr {config.dqn.lr}, batch {config.dqn.batch_size}, "
-        f"gamma {config.dqn.gamma}",
+        f"gamma {config.dqn.gamma}, {config.dqn.loss_function} loss"
+        + (", Double DQN" if config.dqn.double_dqn else "")
+        + (f", rewards clipped to ±{config.dqn.reward_clip:g}" if config.dqn.reward_clip else "")
+        + (
+            f"; its training env only: {_options(config.env.teacher_game)}"
+            if config.env.teacher_game
+            else ""
+        ),
         f"- students: alpha {config.student.alpha} (hybrid) / 0 (IL), T {config.student.temperature}, "
         f"lr {config.student.lr}, dropout {config.student.dropout}, {config.student.epochs} epochs, "
-        f"split {config.student.train_size} / {config.student.test_size} per source",
+        f"split {config.student.train_size} / {config.student.test_size} per source, "
+        f"`{config.student.cnn}` frame torso",
         f"- full config: `config.yaml`; machine: {platform.machine()}, torch {torch.__version__}",
         "",
     ]
     lines += timings_section(run_path)
     lines += [f"![{c}]({c})" for c in charts]
     return "\n".join(lines) + "\n"
+
+
+def _options(options: dict[str, Any]) -> str:
+    return ", ".join(f"`{key}={value}`" for key, value in options.items())
 
 
 def _charts(run_path: Path, rows: list[dict[str, Any]]) -> list[str]:

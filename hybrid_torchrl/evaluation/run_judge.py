@@ -15,8 +15,9 @@ under ``"state"`` both in ``data/*`` (where ``"observation"`` holds the students
 that key in its metadata (``user_metadata["state_key"]``; run folders made before rollouts kept
 ``"state"`` stored it as ``"observation"`` that way), so a dataset's state key is its metadata's
 ``"state_key"``, else ``"state"``, and the judge sees every dataset's state under one name. When
-either training dataset has no state vector (Gopher records frames only), the judge works on
-actions alone and the report says so.
+either training dataset has no state vector (Gopher without ``env.game.compact_state``, as in
+its ``paper`` profile, records frames only), the judge works on actions alone and the report
+says so.
 
 A dataset the judge was trained on is never scored on its training episodes: scoring the human
 dataset itself (a real person's recording has no fresh rollouts) gives the held-out human windows'

@@ -15,7 +15,14 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, ExplorationType, RewardClipping, set_exploration_type
+from torchrl.envs import (
+    EnvBase,
+    ExplorationType,
+    RewardClipping,
+    RewardSum,
+    TransformedEnv,
+    set_exploration_type,
+)
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import Logger
@@ -157,7 +164,7 @@ def train_dqn(
     torch.manual_seed(seed)
 
     # env and network
-    env = make_env(config.num_envs, seed)
+    env = _with_episode_reward(make_env, config.num_envs, seed)
     actor = make_q_network(env, config).to(device)
     exploration = EGreedyModule(
         # Unbatched: the same module acts in worker processes that step fewer envs.
@@ -193,7 +200,9 @@ def train_dqn(
         # collector and replay buffer
         backend = collector_config or CollectorConfig()
         # Each worker steps its share of the envs; "single" steps them all in this process.
-        worker_envs = partial(make_env, config.num_envs // backend.num_workers, seed)
+        worker_envs = partial(
+            _with_episode_reward, make_env, config.num_envs // backend.num_workers, seed
+        )
         collector = make_collector(
             env if backend.backend == "single" else worker_envs,
             policy,
@@ -263,6 +272,13 @@ def train_dqn(
     (out_dir / "config.json").write_text(_json(asdict(config)))
     env.close()
     return actor
+
+
+def _with_episode_reward(make_env: Callable[[int, int], EnvBase], num_envs: int, seed: int):
+    # torchrl's RewardSum lets ScoreHook score episodes longer than a collected batch (Gopher's
+    # run to thousands of steps). Scores are per episode of the training env: with a lost life
+    # made terminal, per life.
+    return TransformedEnv(make_env(num_envs, seed), RewardSum())
 
 
 def load_teacher(env: EnvBase, config: DQNConfig, out_dir: str | Path, device="cpu") -> QValueActor:

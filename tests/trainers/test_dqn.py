@@ -79,7 +79,14 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
     from hybrid_torchrl.trainers.dqn import train_dqn
 
     def make_env(num_envs, seed, **_):
-        return make_gopher_env(num_envs, seed=seed, compact_state=True, terminal_on_life_loss=True)
+        # 100-step episodes: longer than a collected batch (64 steps per game).
+        return make_gopher_env(
+            num_envs,
+            seed=seed,
+            compact_state=True,
+            terminal_on_life_loss=True,
+            max_episode_steps=100,
+        )
 
     config = partial(
         DQNConfig,
@@ -102,7 +109,13 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
     # Updates start with the batch that reaches learning_starts: 3 batches of 128 frames, 8 each.
     assert (first["frames"], first["updates"]) == (512, 24)
     # The same folder with a larger budget goes on from the checkpoint instead of restarting.
-    actor = train_dqn(make_env, config(total_frames=1024), tmp_path, progress=False)
+    from torchrl.record.loggers import CSVLogger
+
+    logger = CSVLogger("dqn", log_dir=str(tmp_path / "logs"))
+    actor = train_dqn(make_env, config(total_frames=1024), tmp_path, progress=False, logger=logger)
+    # Episodes span two batches: torchrl's RewardSum still scores them.
+    scores = (tmp_path / "logs" / "dqn" / "scalars" / "train" / "score" / "count.csv").read_text()
+    assert sum(float(line.split(",")[1]) for line in scores.splitlines()) >= 1
     second = load_checkpoint(tmp_path / "checkpoint.pt")
     assert (second["frames"], second["updates"]) == (1024, 24 + 4 * 8)
     assert actor.in_keys == ["state"]

@@ -7,6 +7,9 @@
 #   against 296.9 +- 194.5 for random play: barely above random;
 # - for that teacher: Double DQN, the Huber loss, and a lost carrot is terminal while it trains
 #   (DeepMind's DQN training conventions); recording and evaluation play whole games;
+# - every 50k frames the greedy teacher plays 16 validation games (seeds apart from the
+#   evaluation's) and the best network is kept: measured on 2026-12-15, one run's greedy score
+#   was 614 at 150k frames and 378 at its last, 400k (16 games each; random play: 297);
 # - the students see 4 stacked 84x84 frames, as in the paper, through the smaller torso of the
 #   first DQN paper (Mnih et al., 2013), and train 3 epochs on the paper's 50,000 / 5,000 split;
 # - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;
@@ -38,6 +41,8 @@ dqn:
   loss_function: smooth_l1
   double_dqn: true
   checkpoint_every: 50000
+  eval_every: 50000
+  eval_episodes: 16
 student:
   epochs: 3
   lr: 2.5e-4

@@ -20,6 +20,8 @@ dqn:
   frames_per_batch: 256
   hidden: [64]
   checkpoint_every: 1024
+  eval_every: 1024
+  eval_episodes: 2
 student:
   epochs: 1
   train_size: 1000

@@ -71,6 +71,12 @@ class DQNConfig:
     squared TD errors swing by orders of magnitude. Datasets and scores keep the real rewards."""
     checkpoint_every: int = 50_000
     """Frames between checkpoints."""
+    eval_every: int = 0
+    """Frames between greedy evaluations on validation games; the best network evaluated
+    becomes the teacher (DQN's Q-values swing from one stretch of training to the next). 0: no
+    evaluation, the teacher is the last network."""
+    eval_episodes: int = 16
+    """Whole games per greedy evaluation."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -103,6 +109,11 @@ class DQNConfig:
             raise ValueError(f"dqn.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
         if self.reward_clip < 0:
             raise ValueError(f"dqn.reward_clip must be >= 0 (0: off), got {self.reward_clip}")
+        if self.eval_every < 0 or self.eval_episodes <= 0:
+            raise ValueError(
+                f"dqn needs eval_every >= 0 (0: off) and eval_episodes > 0, got "
+                f"{self.eval_every}, {self.eval_episodes}"
+            )
         if self.frames_per_batch % self.num_envs:
             raise ValueError(
                 f"dqn.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
@@ -140,11 +151,17 @@ def train_dqn(
     logger: Logger | None = None,
     progress: bool = True,
     collector_config: CollectorConfig | None = None,
+    make_eval_env: Callable[[int, int], EnvBase] | None = None,
 ) -> QValueActor:
     """Trains a DQN teacher and returns its greedy Q-value actor.
 
-    Resumes from ``out_dir/checkpoint.pt`` when present (network, target, optimiser, exploration
-    and frame count; the replay buffer refills from the resumed policy).
+    Resumes from ``out_dir/checkpoint.pt`` when present (network, target, optimiser, exploration,
+    frame count and the evaluations so far; the replay buffer refills from the resumed policy).
+
+    With ``config.eval_every``, the greedy network plays ``config.eval_episodes`` validation
+    games (seeds from ``seed + 10_000``, apart from the pipeline's recording and evaluation
+    seeds) every ``eval_every`` frames and once at the end; the best-scoring one is the teacher.
+    Every evaluation is kept in ``out_dir/evaluations.json``.
 
     Args:
         make_env: ``make_env(num_envs, seed) -> EnvBase``, a batched env with a categorical action.
@@ -158,6 +175,8 @@ def train_dqn(
             ``multiprocess`` and ``ray`` ``make_env`` must be picklable, e.g. a
             ``functools.partial`` of a module-level function, and ``num_envs`` divisible by
             the number of workers).
+        make_eval_env: ``make_eval_env(num_envs, seed)`` for the greedy evaluations, whole games
+            (``make_env`` may end episodes early, at a lost life say); default ``make_env``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -187,6 +206,7 @@ def train_dqn(
     optimizer = torch.optim.Adam(loss.parameters(), lr=config.lr)
 
     frames_done, updates = 0, 0
+    selection = _Selection(out_dir, actor)
     checkpoint_file = out_dir / "checkpoint.pt"
     state = load_checkpoint(checkpoint_file)
     if state is not None:
@@ -194,6 +214,17 @@ def train_dqn(
         optimizer.load_state_dict(state["optimizer"])
         exploration.load_state_dict(state["exploration"])
         frames_done, updates = int(state["frames"]), int(state["updates"])
+        selection.load(state.get("selection"))
+
+    def evaluate() -> None:
+        if not config.eval_every or selection.evaluated(frames_done):
+            return
+        score = greedy_score(
+            make_eval_env or make_env, actor, config.eval_episodes, seed=seed + 10_000
+        )
+        selection.add(frames_done, score)
+        if logger is not None:
+            logger.log_scalar("train/greedy_score", score, step=frames_done)
 
     remaining = config.total_frames - frames_done
     if remaining > 0:
@@ -228,6 +259,11 @@ def train_dqn(
             disable=not progress,
         )
         last_checkpoint = frames_done
+        next_eval = (
+            (frames_done // config.eval_every + 1) * config.eval_every
+            if config.eval_every
+            else None
+        )
         started = time.monotonic()
         for batch in collector:
             frames = batch.numel()
@@ -255,12 +291,18 @@ def train_dqn(
                 bar.set_postfix(
                     score=f"{scores['train/score/mean']:.1f}", eps=f"{exploration.eps.item():.2f}"
                 )
+            if next_eval is not None and frames_done >= next_eval:
+                evaluate()
+                next_eval += config.eval_every
             if frames_done - last_checkpoint >= config.checkpoint_every:
-                _save(checkpoint_file, loss, optimizer, exploration, frames_done, updates)
+                _save(
+                    checkpoint_file, loss, optimizer, exploration, frames_done, updates, selection
+                )
                 last_checkpoint = frames_done
         collector.shutdown()
         bar.close()
-        _save(checkpoint_file, loss, optimizer, exploration, frames_done, updates)
+        evaluate()
+        _save(checkpoint_file, loss, optimizer, exploration, frames_done, updates, selection)
         if logger is not None:
             logger.log_scalar(
                 "train/fps",
@@ -268,7 +310,8 @@ def train_dqn(
                 step=frames_done,
             )
 
-    torch.save(actor.state_dict(), out_dir / "teacher.pt")
+    evaluate()  # a run killed between its last batch and its last evaluation
+    torch.save(selection.best_weights(), out_dir / "teacher.pt")
     (out_dir / "config.json").write_text(_json(asdict(config)))
     env.close()
     return actor
@@ -307,7 +350,63 @@ def greedy(actor: QValueActor) -> Callable:
     return policy
 
 
-def _save(file, loss, optimizer, exploration, frames, updates) -> None:
+def greedy_score(
+    make_env: Callable[[int, int], EnvBase], actor: QValueActor, episodes: int, *, seed: int
+) -> float:
+    """Mean score of ``actor``'s greedy play over the first ``episodes`` games that end, in
+    ``min(episodes, 8)`` games at a time seeded from ``seed``."""
+    num_envs = min(episodes, 8)
+    env = make_env(num_envs, seed)
+    policy = greedy(actor)
+    scores: list[float] = []
+    running = torch.zeros(num_envs)
+    tensordict = env.reset()
+    while len(scores) < episodes:
+        tensordict = env.step(policy(tensordict))
+        running += tensordict["next", "reward"].reshape(num_envs).cpu()
+        done = tensordict["next", "done"].reshape(num_envs).cpu()
+        scores += running[done].tolist()
+        running[done] = 0.0
+        tensordict = env.step_mdp(tensordict)
+        if done.any():
+            tensordict = env.reset(tensordict.set("_reset", done.reshape(num_envs, 1)))
+    env.close()
+    return sum(scores[:episodes]) / episodes
+
+
+class _Selection:
+    """The greedy evaluations of a training run and the weights of the best one."""
+
+    def __init__(self, out_dir: Path, actor: QValueActor) -> None:
+        self.file = out_dir / "evaluations.json"
+        self.actor = actor
+        self.scores: list[tuple[int, float]] = []
+        self.best: dict | None = None
+
+    def load(self, state: dict | None) -> None:
+        if state:
+            self.scores = [(int(f), float(s)) for f, s in state["scores"]]
+            self.best = state["best"]
+
+    def evaluated(self, frames: int) -> bool:
+        return any(f == frames for f, _ in self.scores)
+
+    def add(self, frames: int, score: float) -> None:
+        self.scores.append((frames, score))
+        if self.best is None or score > self.best["score"]:
+            weights = {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
+            self.best = {"frames": frames, "score": score, "weights": weights}
+        best = {"frames": self.best["frames"], "score": self.best["score"]}
+        self.file.write_text(_json({"evaluations": self.scores, "best": best}))
+
+    def best_weights(self) -> dict:
+        return self.actor.state_dict() if self.best is None else self.best["weights"]
+
+    def state(self) -> dict:
+        return {"scores": self.scores, "best": self.best}
+
+
+def _save(file, loss, optimizer, exploration, frames, updates, selection) -> None:
     save_checkpoint(
         file,
         {
@@ -316,6 +415,7 @@ def _save(file, loss, optimizer, exploration, frames, updates) -> None:
             "exploration": exploration.state_dict(),
             "frames": frames,
             "updates": updates,
+            "selection": selection.state(),
         },
     )
 

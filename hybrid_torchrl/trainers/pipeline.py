@@ -143,6 +143,7 @@ def run_discrete(
             logger=logger,
             progress=progress,
             collector_config=config.collector,
+            make_eval_env=make_env,
         ),
     )
     probe_env = make_env(1, seed)

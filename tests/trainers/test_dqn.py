@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -103,6 +105,8 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
         double_dqn=True,
         reward_clip=1.0,
         checkpoint_every=256,
+        eval_every=512,
+        eval_episodes=2,
     )
     train_dqn(make_env, config(total_frames=512), tmp_path, progress=False)
     first = load_checkpoint(tmp_path / "checkpoint.pt")
@@ -119,4 +123,13 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
     second = load_checkpoint(tmp_path / "checkpoint.pt")
     assert (second["frames"], second["updates"]) == (1024, 24 + 4 * 8)
     assert actor.in_keys == ["state"]
-    assert (tmp_path / "teacher.pt").exists()
+    # Greedy evaluations at 512 frames (before the resume) and 1024; the best one is the teacher.
+    evaluations = json.loads((tmp_path / "evaluations.json").read_text())
+    assert [frames for frames, _ in evaluations["evaluations"]] == [512, 1024]
+    best = max(evaluations["evaluations"], key=lambda e: e[1])
+    assert evaluations["best"] == {"frames": best[0], "score": best[1]}
+    teacher = torch.load(tmp_path / "teacher.pt", weights_only=True)
+    assert torch.equal(
+        teacher["module.0.module.net.net.0.weight"],
+        second["selection"]["best"]["weights"]["module.0.module.net.net.0.weight"],
+    )

@@ -58,7 +58,12 @@ from hybrid_torchrl.evaluation.blindtest.kit import (
     kit_dir,
     load_kit,
 )
-from hybrid_torchrl.evaluation.blindtest.render import get_renderer, scale_factor, to_rgb_frames
+from hybrid_torchrl.evaluation.blindtest.render import (
+    get_renderer,
+    has_renderer,
+    scale_factor,
+    to_rgb_frames,
+)
 from hybrid_torchrl.evaluation.blindtest.rules import game_info, test_rules
 
 __all__ = ["FOLDERS", "MAX_FPS", "indexed_frames", "make_clips", "write_gif"]
@@ -123,13 +128,15 @@ def _segment_frames(dataset: ExpertDataset, renderer_env: str, start: int, count
         return to_rgb_frames(td["pixels"])
     if "screen" in keys and "screen_palette" in keys:
         return to_rgb_frames(indexed_frames(td["screen"], td["screen_palette"]))
-    if "state" in keys:
+    # A compact state draws a picture only where a renderer knows the game: Gopher's (which
+    # its cpu profile's teacher sees) does not, so its clips come from footage.
+    if "state" in keys and has_renderer(renderer_env):
         return to_rgb_frames(get_renderer(renderer_env)(td["state"].clone()))
     raise ValueError(
         f"dataset {dataset.path} has no 'pixels', no 'screen' with 'screen_palette' and no "
-        "'state' key to make frames from (Gopher rollouts keep no frames: record footage, "
-        "RUN/footage/<agent>: re-run `hybrid-torchrl reproduce` on the run folder, whose footage "
-        "stage records it)"
+        f"'state' key with a renderer for {renderer_env!r} to make frames from (Gopher rollouts "
+        "keep no frames: record footage, RUN/footage/<agent>: re-run `hybrid-torchrl reproduce` "
+        "on the run folder, whose footage stage records it)"
     )
 
 

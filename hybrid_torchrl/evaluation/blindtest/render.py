@@ -58,6 +58,13 @@ def registered_renderers() -> list[str]:
     return sorted(_RENDERERS)
 
 
+def has_renderer(env_id: str) -> bool:
+    """Whether ``env_id`` has a renderer, once ``hybrid_torchrl.envs`` registered its own."""
+    if env_id not in _RENDERERS:
+        importlib.import_module("hybrid_torchrl.envs")
+    return env_id in _RENDERERS
+
+
 def get_renderer(env_id: str) -> Renderer:
     """The renderer registered for ``env_id``.
 

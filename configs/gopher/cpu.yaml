@@ -8,8 +8,11 @@
 # - for that teacher: Double DQN, the Huber loss, and a lost carrot is terminal while it trains
 #   (DeepMind's DQN training conventions); recording and evaluation play whole games;
 # - every 50k frames the greedy teacher plays 16 validation games (seeds apart from the
-#   evaluation's) and the best network is kept: measured on 2026-12-15, one run's greedy score
-#   was 614 at 150k frames and 378 at its last, 400k (16 games each; random play: 297);
+#   evaluation's) and the best network is kept: in one run the greedy score was 614 at 150k
+#   frames and 378 at the last, 400k. Measured on 2026-12-15: the teacher trained in 1163 s
+#   (19.4 min, its 8 evaluations included), kept its 200k-frame network (568.8 on the validation
+#   games), and scored 572.0 +- 240.2 on the 30 evaluation games, where random play scored
+#   296.7 +- 228.5 (1.93x, Welch t = 4.55);
 # - the students see 4 stacked 84x84 frames, as in the paper, through the smaller torso of the
 #   first DQN paper (Mnih et al., 2013), and train 3 epochs on the paper's 50,000 / 5,000 split;
 # - one torch thread: on this shared 2-core machine two threads fight the ale-py threads;

@@ -56,3 +56,8 @@ evaluation:
   episodes: 400
   num_envs: 16
   clip_episodes: 2
+  # The students act as the policies they were trained to be, an action drawn from their
+  # softmax. The human proxy taps FIRE (6% of its actions) between runs left and right; a greedy
+  # student never picks FIRE: measured on 2026-12-15 (cpu profile), the greedy IL student ran
+  # right in 86% of its steps, never fired and scored 0 in 16 of 16 games, each to the cap.
+  student_actions: sample

@@ -136,7 +136,7 @@ def run_alpha(
     Returns:
         The alpha's folder, ``RUN/sweep/alpha_<a>/``.
     """
-    from hybrid_torchrl.trainers.pipeline import evaluate_policy, greedy_student
+    from hybrid_torchrl.trainers.pipeline import evaluate_policy, student_policy
     from hybrid_torchrl.trainers.stages import RunFolder
     from hybrid_torchrl.trainers.student import load_student, train_student
 
@@ -177,7 +177,7 @@ def run_alpha(
     # The pipeline's own evaluation, so the rollouts hold the same keys and the same games.
     evaluate_policy(
         task,
-        greedy_student(student),
+        student_policy(student, config.evaluation.student_actions, seed=config.seed + 4),
         rollouts,
         config,
         name=label,

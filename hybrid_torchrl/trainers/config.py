@@ -62,11 +62,17 @@ class DataConfig:
                 raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)}")
 
 
+STUDENT_ACTIONS = ("greedy", "sample")
+
+
 @dataclass
 class EvaluationConfig:
     episodes: int = 400
     num_envs: int = 100
     clip_episodes: int = 2
+    student_actions: str = "greedy"
+    """How the students act when they play: the argmax of their logits (``"greedy"``) or an
+    action drawn from their softmax (``"sample"``), the policy pi(a|s) they were trained as."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "num_envs"):
@@ -74,6 +80,11 @@ class EvaluationConfig:
                 raise ValueError(f"evaluation.{name} must be > 0, got {getattr(self, name)}")
         if self.clip_episodes < 0:
             raise ValueError(f"evaluation.clip_episodes must be >= 0, got {self.clip_episodes}")
+        if self.student_actions not in STUDENT_ACTIONS:
+            raise ValueError(
+                f"evaluation.student_actions must be one of {STUDENT_ACTIONS}, got "
+                f"{self.student_actions!r}"
+            )
 
 
 @dataclass

@@ -202,7 +202,9 @@ def run_discrete(
                 run.path / "students" / name,
                 device=device,
             )
-            policies[name] = greedy_student(student)
+            policies[name] = student_policy(
+                student, config.evaluation.student_actions, seed=seed + 4
+            )
         return policies
 
     def evaluate_all() -> dict:
@@ -371,3 +373,34 @@ def greedy_student(student: TensorDictModule) -> Callable[[TensorDictBase], Tens
         return tensordict
 
     return policy
+
+
+def sampling_student(
+    student: TensorDictModule, seed: int
+) -> Callable[[TensorDictBase], TensorDictBase]:
+    """The student acting by an action drawn from the softmax of its logits, dropout off; the
+    draws are seeded, so the same games give the same play."""
+    student.eval()
+    generator = torch.Generator().manual_seed(seed)
+
+    def policy(tensordict: TensorDictBase) -> TensorDictBase:
+        with torch.no_grad():
+            probabilities = student(tensordict)["logits"].softmax(-1).cpu()
+        flat = probabilities.reshape(-1, probabilities.shape[-1])
+        action = torch.multinomial(flat, 1, generator=generator).reshape(probabilities.shape[:-1])
+        tensordict.set("action", action.to(tensordict.device or "cpu"))
+        return tensordict
+
+    return policy
+
+
+def student_policy(
+    student: TensorDictModule, actions: str, *, seed: int
+) -> Callable[[TensorDictBase], TensorDictBase]:
+    """:func:`greedy_student` or :func:`sampling_student`, as ``evaluation.student_actions``
+    says."""
+    if actions == "greedy":
+        return greedy_student(student)
+    if actions == "sample":
+        return sampling_student(student, seed)
+    raise ValueError(f"student actions must be 'greedy' or 'sample', got {actions!r}")

@@ -339,14 +339,20 @@ def _charts(run_path: Path, rows: list[dict[str, Any]]) -> list[str]:
         )
     )
     logs = run_path / "logs"
-    score_csv = next(logs.rglob("score/mean.csv"), None) if logs.exists() else None
+    score_csv = next(logs.rglob("train/score/mean.csv"), None) if logs.exists() else None
+    greedy_csv = next(logs.rglob("train/greedy_score.csv"), None) if logs.exists() else None
     steps, values = read_scalar_csv(score_csv)
+    greedy_steps, greedy_values = read_scalar_csv(greedy_csv)
     names.append(
         curve_chart(
             run_path / "teacher_curve.png",
-            [("", steps, values)],
+            [
+                # Episodes of the training env: with env.teacher_game's lost life terminal, lives.
+                ("training episodes (exploring)", steps, values),
+                ("greedy, validation games", greedy_steps, greedy_values),
+            ],
             xlabel="frames",
-            ylabel="episode score",
+            ylabel="score",
             title="DQN teacher training",
         )
     )

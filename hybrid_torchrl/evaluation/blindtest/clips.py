@@ -128,15 +128,23 @@ def _segment_frames(dataset: ExpertDataset, renderer_env: str, start: int, count
         return to_rgb_frames(td["pixels"])
     if "screen" in keys and "screen_palette" in keys:
         return to_rgb_frames(indexed_frames(td["screen"], td["screen_palette"]))
-    # A compact state draws a picture only where a renderer knows the game: Gopher's (which
-    # its cpu profile's teacher sees) does not, so its clips come from footage.
-    if "state" in keys and has_renderer(renderer_env):
+    footage_hint = (
+        "Gopher rollouts keep no frames: record footage, RUN/footage/<agent>: re-run "
+        "`hybrid-torchrl reproduce` on the run folder, whose footage stage records it"
+    )
+    if "state" in keys:
+        # A compact state draws a picture only where a renderer knows the game: Gopher's
+        # (which its cpu profile's teacher sees) does not, so its clips come from footage.
+        if not has_renderer(renderer_env):
+            raise ValueError(
+                f"dataset {dataset.path} has a 'state' key but no renderer registered for env id "
+                f"{renderer_env!r} (register one with "
+                f"hybrid_torchrl.evaluation.blindtest.render.register_renderer; {footage_hint})"
+            )
         return to_rgb_frames(get_renderer(renderer_env)(td["state"].clone()))
     raise ValueError(
         f"dataset {dataset.path} has no 'pixels', no 'screen' with 'screen_palette' and no "
-        f"'state' key with a renderer for {renderer_env!r} to make frames from (Gopher rollouts "
-        "keep no frames: record footage, RUN/footage/<agent>: re-run `hybrid-torchrl reproduce` "
-        "on the run folder, whose footage stage records it)"
+        f"'state' key to make frames from ({footage_hint})"
     )
 
 

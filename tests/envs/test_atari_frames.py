@@ -46,7 +46,8 @@ def test_state_is_in_every_reset_and_step(played) -> None:
 
 def test_last_action_is_one_hot_and_a_reset_clears_only_the_games_it_restarts() -> None:
     env = make_gopher_env(2, seed=0, compact_state=True)
-    last_action = slice(8, 16)
+    first = STATE_FIELDS.index("last_action_NOOP")
+    last_action = slice(first, first + 8)
     state = env.reset()
     assert torch.all(state["state"][:, last_action] == 0)
     state = env.step(state.set("action", torch.tensor([1, 4])))
@@ -89,7 +90,8 @@ def test_black_frames_read_as_nothing_seen() -> None:
     field = dict(zip(STATE_FIELDS, state.T, strict=True))
     assert torch.all(field["farmer_missing"] == 1) and torch.all(field["gopher_missing"] == 1)
     assert torch.all(field["gopher_dx"] == 0) and torch.all(field["gopher_surfaced"] == 0)
-    assert torch.all(state[:, -84:] == 0) and torch.all(state[:, 8:16] == 0)
+    last_action = [i for i, name in enumerate(STATE_FIELDS) if name.startswith("last_action_")]
+    assert torch.all(state[:, -84:] == 0) and torch.all(state[:, last_action] == 0)
 
 
 @pytest.mark.parametrize("shape", [(4, 84, 80), (1, 84, 84), (84, 84)])

@@ -82,17 +82,20 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "override, message",
+    "env, override, message",
     [
-        ("dqn.lr=-1", "dqn.lr must be > 0"),
-        ("student.alpha=2", "student.alpha"),
-        ("dqn.nope=1", "dqn.nope"),
-        ("collector.num_workers=3", "collector.num_workers"),
+        ("apple", "dqn.lr=-1", "dqn.lr must be > 0"),
+        ("apple", "student.alpha=2", "student.alpha"),
+        ("apple", "dqn.nope=1", "dqn.nope"),
+        ("apple", "collector.num_workers=3", "collector.num_workers"),
+        ("gopher", "+env.teacher_game.nope=1", "env.teacher_game"),
+        ("gopher", "dqn.cnn=resnet", "dqn.cnn"),
+        ("gopher", "evaluation.student_actions=softmax", "evaluation.student_actions"),
     ],
 )
-def test_bad_override_fails_at_start_naming_the_key(tmp_path, capsys, override, message):
+def test_bad_override_fails_at_start_naming_the_key(tmp_path, capsys, env, override, message):
     run = tmp_path / "r"
-    assert main(["reproduce", "apple", "--profile", "smoke", "--run-dir", str(run), override]) == 2
+    assert main(["reproduce", env, "--profile", "smoke", "--run-dir", str(run), override]) == 2
     assert message in capsys.readouterr().err
     assert not (run / "stages.json").exists()
 

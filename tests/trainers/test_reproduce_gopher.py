@@ -57,20 +57,3 @@ def test_gopher_smoke_run_writes_the_report_then_skips_every_stage(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     for stage in STAGES:
         assert f"{stage}: already finished, skipped" in again.stdout
-
-
-@pytest.mark.parametrize(
-    "override, named",
-    [
-        ("+env.teacher_game.nope=1", "env.teacher_game"),
-        ("dqn.cnn=resnet", "dqn.cnn"),
-        ("evaluation.student_actions=softmax", "evaluation.student_actions"),
-    ],
-)
-def test_bad_gopher_override_fails_at_start_naming_the_key(tmp_path, capsys, override, named):
-    from hybrid_torchrl.cli import main
-
-    run = tmp_path / "r"
-    assert main(["reproduce", "gopher", "--profile", "smoke", "--run-dir", str(run), override]) == 2
-    assert named in capsys.readouterr().err
-    assert not (run / "stages.json").exists()

@@ -56,9 +56,28 @@ class ExpertDataset:
     Make one with :meth:`open`; write one with :meth:`writer`.
 
     Examples:
-        >>> dataset = ExpertDataset.open("runs/gopher_human")  # doctest: +SKIP
-        >>> train, test = dataset.split(test_size=1_500, seed=0)  # doctest: +SKIP
-        >>> batch = train.replay_buffer(batch_size=32).sample()  # doctest: +SKIP
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> def episode(steps):  # what a torchrl collector records, here 3-number states
+        ...     last = torch.arange(steps).eq(steps - 1).unsqueeze(-1)
+        ...     return TensorDict({
+        ...         "observation": torch.randn(steps, 3), "action": torch.randint(4, (steps,)),
+        ...         "next": {"observation": torch.randn(steps, 3), "reward": torch.ones(steps, 1),
+        ...                  "done": last, "terminated": last, "truncated": last & False},
+        ...     }, batch_size=[steps])
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> with ExpertDataset.writer(folder.name, source="human_proxy", env_id="Toy-v0") as w:
+        ...     w.add_episodes([episode(30), episode(20)])
+        [0, 1]
+        >>> dataset = ExpertDataset.open(folder.name)
+        >>> dataset.episodes, dataset.episode_returns
+        ([(0, 30), (30, 50)], [30.0, 20.0])
+        >>> train, test = dataset.split(test_size=10, seed=0)
+        >>> len(train), len(test)
+        (40, 10)
+        >>> train.replay_buffer(batch_size=8).sample()["observation"].shape
+        torch.Size([8, 3])
+        >>> folder.cleanup()
     """
 
     def __init__(

@@ -117,13 +117,29 @@ class EpisodeRecorder:
         max_episodes: stop writing after this many episodes (later ones are dropped).
 
     Examples:
-        >>> from torchrl.collectors import Collector  # doctest: +SKIP
-        >>> with ExpertDataset.writer(path, source="rl_expert", env_id="ALE/Gopher-v5") as writer:
-        ...     recorder = EpisodeRecorder(writer, max_episodes=10)  # doctest: +SKIP
-        ...     for batch in Collector(env, policy, frames_per_batch=1000):  # doctest: +SKIP
-        ...         recorder.extend(batch)
+        Two Apple games played by the human proxy, 200 steps of each per batch: each game ends
+        a 150-step episode in the first batch and one more in the second (its first 50 steps
+        were kept from the first batch); the third episode fills the recorder, and the 100
+        steps of each game after its second episode are left pending.
+
+        >>> import tempfile
+        >>> from hybrid_torchrl.collectors import make_collector
+        >>> from hybrid_torchrl.envs.apple import ENV_ID, AppleGameEnv, AppleHumanProxy
+        >>> collector = make_collector(lambda: AppleGameEnv((2,), obs_type="state", seed=0),
+        ...                            AppleHumanProxy(seed=0), frames_per_batch=400)
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> with ExpertDataset.writer(folder.name, source="human_proxy", env_id=ENV_ID) as writer:
+        ...     recorder = EpisodeRecorder(writer, max_episodes=3)
+        ...     for batch in collector:
+        ...         written = recorder.extend(batch)
         ...         if recorder.full:
         ...             break
+        >>> collector.shutdown()
+        >>> recorder.episodes_written, recorder.pending_transitions
+        (3, 200)
+        >>> ExpertDataset.open(folder.name).episode_lengths
+        [150, 150, 150]
+        >>> folder.cleanup()
     """
 
     def __init__(

@@ -12,12 +12,24 @@ Episodes are given as a list of TensorDicts (batch ``[T]``, one per episode), as
 ExpertDataset folder.
 
 Examples:
+    Toy sources: the "human" presses any of 4 keys at random, the "machine" always the first.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> g = torch.Generator().manual_seed(0)
+    >>> def episodes(n, actions):
+    ...     return [TensorDict({"state": torch.randn(64, 2, generator=g), "action": actions(64)},
+    ...                        [64]) for _ in range(n)]
+    >>> def human(steps):
+    ...     return torch.randint(4, (steps,), generator=g)
+    >>> def machine(steps):
+    ...     return torch.zeros(steps, dtype=torch.long)
     >>> judge = TrajectoryJudge(window=16, feature_keys=("state",), n_actions=4)
-    >>> report = judge.fit(human_episodes, dqn_episodes, seed=0, epochs=20)  # doctest: +SKIP
-    >>> report.heldout_accuracy  # doctest: +SKIP
-    0.93
-    >>> judge.identified_as_human_pct(hybrid_episodes)  # doctest: +SKIP
-    41.5
+    >>> report = judge.fit(episodes(8, human), episodes(8, machine), seed=0, epochs=20)
+    >>> report.heldout_accuracy
+    1.0
+    >>> judge.identified_as_human_pct(episodes(4, human))
+    100.0
 """
 
 from __future__ import annotations

@@ -145,7 +145,7 @@ class AtariSingleEnv(EnvBase):
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
         >>> env = AtariSingleEnv("gopher")
-        >>> env.set_seed(0)
+        >>> _ = env.set_seed(0)
         >>> check_env_specs(env)
     """
 

@@ -69,7 +69,7 @@ class AtariVectorEnvWrapper(EnvBase):
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
         >>> env = AtariVectorEnvWrapper("gopher", 2)
-        >>> env.set_seed(0)
+        >>> _ = env.set_seed(0)
         >>> check_env_specs(env)
         >>> env.rollout(3)["next", "observation"].shape
         torch.Size([2, 3, 4, 84, 84])

@@ -29,8 +29,11 @@ class TorcsTorchRLEnv(EnvBase):
         **kwargs: :class:`TorcsEnv` arguments (track, car, obstacles, time limit, ...).
 
     Examples:
+        Not run as a doctest: it races on the real TORCS (``tests/envs/test_torcs_sim.py``).
+
         >>> env = TorcsTorchRLEnv(track="g-track-1")  # doctest: +SKIP
         >>> env.rollout(100)["next", "distance_raced"][-1]  # doctest: +SKIP
+        >>> env.close()  # doctest: +SKIP
     """
 
     def __init__(self, *, device: str | torch.device = "cpu", **kwargs: Any) -> None:

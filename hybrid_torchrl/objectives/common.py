@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
+from torch.compiler import is_compiling
 from torchrl.objectives import LossModule
 
 REDUCTIONS = ("mean", "sum", "none")
@@ -27,10 +28,31 @@ def check_alpha(alpha: float) -> float:
     return float(alpha)
 
 
+def validating(loss: LossModule) -> bool:
+    """Whether ``loss`` checks its input on this call: its ``validate`` flag, off under compile.
+
+    The checks are Python branches on keys and shapes, and on index ranges, which read tensor
+    values (a device sync, and a graph break under :func:`torch.compile`). A compiled loss skips
+    them all, as torchrl's losses skip their warnings and finiteness checks while compiling.
+    """
+    return loss.validate and not is_compiling()
+
+
 def source_group(
-    tensordict: TensorDictBase, key: NestedKey, *, weight: float, loss_name: str
+    tensordict: TensorDictBase,
+    key: NestedKey,
+    *,
+    weight: float,
+    loss_name: str,
+    validate: bool = True,
 ) -> TensorDictBase | None:
-    """The per-source sub-TensorDict ``tensordict[key]``; ``None`` when absent and weighted 0."""
+    """The per-source sub-TensorDict ``tensordict[key]``; ``None`` when absent and weighted 0.
+
+    Its leading batch dimension ``[B]`` is the source's batch. More batch dimensions are
+    accepted, since a keyword call (see :func:`tensordict.nn.dispatch`) gives a group the
+    largest leading shape its tensors share (``[B, 2]`` for a 2-feature observation beside a
+    2-dimensional action); the network's output shape check then catches a real ``[B, T]``.
+    """
     group = tensordict.get(key, None)
     if group is None:
         if weight == 0:
@@ -39,13 +61,15 @@ def source_group(
             f"{loss_name}: the input has no {key!r} group, which is needed while its weight is "
             f"{weight}; got groups {list(tensordict.keys())}"
         )
+    if not validate:
+        return group
     if not isinstance(group, TensorDictBase):
         raise ValueError(
             f"{loss_name}: {key!r} must be a sub-TensorDict, got {type(group).__name__}"
         )
-    if group.batch_dims != 1 or group.batch_size[0] == 0:
+    if group.batch_dims < 1 or group.batch_size[0] == 0:
         raise ValueError(
-            f"{loss_name}: the {key!r} group must have one non-empty batch dimension [B], "
+            f"{loss_name}: the {key!r} group must have a non-empty batch dimension [B], "
             f"got batch size {tuple(group.batch_size)}"
         )
     return group
@@ -87,6 +111,9 @@ def register_network(
     ``PPOLoss(functional=False)`` does: it works with DDP and FSDP, and skips swapping the
     parameters into the module on every call, which is a large part of an update of a small
     network on the CPU.
+
+    The two layouts name the same tensors ``<name>_params.<path>`` and ``<name>.<path>`` in a
+    state dict; either loads into the other, so checkpoints survive a change of the flag.
     """
     if functional:
         loss.convert_to_functional(network, name)
@@ -94,6 +121,22 @@ def register_network(
         setattr(loss, name, network)
         setattr(loss, f"{name}_params", None)
         setattr(loss, f"target_{name}_params", None)
+    params, module = f"{name}_params.", f"{name}."
+    loss.register_load_state_dict_pre_hook(
+        _RenamePrefix(params, module) if functional else _RenamePrefix(module, params)
+    )
+
+
+class _RenamePrefix:
+    """A load-state-dict pre-hook renaming ``other...`` keys to ``ours...`` (picklable)."""
+
+    def __init__(self, ours: str, other: str) -> None:
+        self.ours, self.other = ours, other
+
+    def __call__(self, module: torch.nn.Module, state_dict: dict, prefix: str, *args) -> None:
+        other, ours = prefix + self.other, prefix + self.ours
+        for key in [k for k in state_dict if k.startswith(other)]:
+            state_dict[ours + key[len(other) :]] = state_dict.pop(key)
 
 
 def network_parameters(loss: LossModule, name: str) -> Any:

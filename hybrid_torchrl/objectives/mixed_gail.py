@@ -6,9 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
+from torch.compiler import is_compiling
 from torchrl.objectives import LossModule
 
 from hybrid_torchrl.objectives import functional as fn
@@ -21,6 +23,7 @@ from hybrid_torchrl.objectives.common import (
     register_network,
     require,
     source_group,
+    validating,
 )
 
 _NAME = "MixedGAILLoss"
@@ -31,16 +34,22 @@ class _PairLayout:
     """Per-pair constants of one batch layout (its sources in order, with their sizes ``n_i``).
 
     ``sign`` and ``coef`` (``[B]``) turn Eq. (1) into ``sum(coef * softplus(sign * x))``.
-    ``members`` (``[S + 1, B]``, 0/1) selects each source's pairs, then all pairs; summing with
-    it and dividing by ``counts`` gives exact means (an accuracy of 1 stays 1). ``balance``
-    (``[S]``) weighs the per-source accuracies into the balanced one.
+
+    The diagnostics are sums over pairs of the per-pair statistics ``[x > 0, D, H(D)]``, laid
+    end to end (``[3B]``): ``weight`` (``[2S + 1, 3B]``, entries 0 and +-1) and ``offset`` give,
+    in one product, each source's count of correct pairs (a policy pair is right when
+    ``x <= 0``: ``n_i - sum(x > 0)``; an expert pair when ``x > 0``), each source's sum of D and
+    the sum of the entropies over all pairs; dividing by ``counts`` gives exact means (an
+    accuracy of 1 stays 1). ``balance`` (``[S]``) weighs the per-source accuracies into the
+    balanced one. Small matrices, so one product costs less than the dozen small ops of
+    per-source means, which dominate an update of a small discriminator on the CPU.
     """
 
     names: list[str]
     sign: torch.Tensor
     coef: torch.Tensor
-    is_policy: torch.Tensor
-    members: torch.Tensor
+    weight: torch.Tensor
+    offset: torch.Tensor
     counts: torch.Tensor
     balance: torch.Tensor | None
 
@@ -48,17 +57,32 @@ class _PairLayout:
     def build(
         cls, names: list[str], sizes: list[int], alpha: float, reduction: str, like: torch.Tensor
     ) -> _PairLayout:
+        # Static shapes and Python numbers only, so that torch.compile traces it as constants.
         weights = [{"policy": 1.0, "rl_expert": alpha, "human": 1 - alpha}[n] for n in names]
         to = {"device": like.device, "dtype": like.dtype}
+        total, n_sources = sum(sizes), len(names)
 
         def per_pair(values: list[float]) -> torch.Tensor:
-            return torch.repeat_interleave(torch.tensor(values), torch.tensor(sizes)).to(**to)
+            return torch.cat(
+                [torch.full((n,), v, **to) for n, v in zip(sizes, values, strict=True)]
+            )
 
         if reduction == "mean":
             coef = [w / n for w, n in zip(weights, sizes, strict=True)]
         else:
             coef = weights
-        sources = [per_pair([float(i == j) for j in range(len(names))]) for i in range(len(names))]
+        sign = [1.0 if n == "policy" else -1.0 for n in names]
+        # Rows: correct pairs per source, sum of D per source, sum of entropies over all pairs.
+        weight = torch.zeros(2 * n_sources + 1, 3 * total, **to)
+        start = 0
+        for i, size in enumerate(sizes):
+            weight[i, start : start + size] = -sign[i]
+            weight[n_sources + i, total + start : total + start + size] = 1.0
+            start += size
+        weight[2 * n_sources, 2 * total :] = 1.0
+        offset = [
+            float(size) if n == "policy" else 0.0 for n, size in zip(names, sizes, strict=True)
+        ]
         expert = [w if n != "policy" else 0.0 for n, w in zip(names, weights, strict=True)]
         balance = None
         if sum(expert) > 0:
@@ -71,11 +95,11 @@ class _PairLayout:
             )
         return cls(
             names=names,
-            sign=per_pair([1.0 if n == "policy" else -1.0 for n in names]),
+            sign=per_pair(sign),
             coef=per_pair(coef),
-            is_policy=per_pair([float(n == "policy") for n in names]).bool(),
-            members=torch.stack([*sources, torch.ones(sum(sizes), **to)]),
-            counts=torch.tensor([*sizes, sum(sizes)], **to).unsqueeze(-1),
+            weight=weight,
+            offset=torch.tensor([*offset, *([0.0] * (n_sources + 1))], **to),
+            counts=torch.tensor([*sizes, *sizes, total], **to),
             balance=balance,
         )
 
@@ -116,14 +140,26 @@ class MixedGAILLoss(LossModule):
         reduction: ``"mean"`` (default); ``"sum"`` sums within each source before weighting;
             ``"none"`` returns the weighted per-pair terms concatenated in the order policy,
             rl_expert, human (their sum equals the ``"sum"`` reduction).
-        functional: functionalise the discriminator, as torchrl's losses do by default (its
-            parameters then live in ``discriminator_network_params``). ``False`` keeps it as a
-            plain submodule, like ``PPOLoss(functional=False)``: DDP-friendly, and faster for
-            small networks on the CPU (see ``benchmarks/bench_losses.py``).
+        functional: functionalise the discriminator (its parameters then live in
+            ``discriminator_network_params`` and are swapped into the network on each call), as
+            torchrl's losses do by default. Default ``False``: the discriminator stays a plain
+            submodule, like ``PPOLoss(functional=False)``. This loss has no target network, so
+            functionalising buys only ``vmap`` over parameter sets, while the swap costs a
+            tenth of an update of a TORCS-sized discriminator on the CPU (see
+            ``benchmarks/bench_losses.py``); a plain submodule also suits DDP and FSDP. A state
+            dict saved in either layout loads into the other.
+        validate: check the input's groups, keys and the logits' shape on each call (Python
+            branches, cheap). Always skipped while :func:`torch.compile` traces the loss, so a
+            compiled ``forward`` is one graph. Default ``True``.
 
     Input: a TensorDict of batch size ``[]`` with sub-TensorDicts ``"policy"``, ``"rl_expert"``
     and ``"human"``, each holding ``"observation"`` and ``"action"`` with its own batch size
     (a source whose weight is 0 may be absent; ``"policy"`` is always needed).
+    As for any torchrl loss (:func:`~tensordict.nn.dispatch`), the input can also be given as
+    keyword tensors named by the nested keys joined with ``"_"``: ``policy_observation``,
+    ``policy_action``, ``rl_expert_observation``, ``rl_expert_action``, ``human_observation``,
+    ``human_action`` (those of :attr:`in_keys`); the call then returns the tensors of
+    :attr:`out_keys` as a tuple, in that order.
 
     Output: ``"loss_discriminator"`` (and ``"loss_gp"``), plus detached diagnostics:
     ``"disc_acc_policy"`` (fraction of policy logits ``<= 0``), ``"disc_acc_rl_expert"`` and
@@ -186,10 +222,12 @@ class MixedGAILLoss(LossModule):
         use_grad_penalty: bool = False,
         gp_lambda: float = 10.0,
         reduction: str = "mean",
-        functional: bool = True,
+        functional: bool = False,
+        validate: bool = True,
     ) -> None:
         super().__init__()
         self.alpha = check_alpha(alpha)
+        self.validate = bool(validate)
         if entropy_coef < 0:
             raise ValueError(f"entropy_coef must be >= 0, got {entropy_coef}")
         if gp_lambda < 0:
@@ -219,82 +257,105 @@ class MixedGAILLoss(LossModule):
 
     @property
     def out_keys(self) -> list[str]:
+        """The output keys for an input holding the groups of :attr:`in_keys`."""
         keys = ["loss_discriminator"]
         if self.use_grad_penalty:
             keys.append("loss_gp")
+        sources = ["policy"]
+        if self.alpha > 0:
+            sources.append("rl_expert")
+        if self.alpha < 1:
+            sources.append("human")
         return [
             *keys,
             "disc_acc",
-            "disc_acc_policy",
-            "disc_acc_rl_expert",
-            "disc_acc_human",
-            "disc_mean_d_policy",
-            "disc_mean_d_rl_expert",
-            "disc_mean_d_human",
+            *(f"disc_acc_{source}" for source in sources),
+            *(f"disc_mean_d_{source}" for source in sources),
             "disc_entropy",
         ]
 
     def discriminator_logits(self, pairs: TensorDictBase) -> torch.Tensor:
         """Runs the discriminator on a batch of pairs and returns logits of shape ``[B]``."""
-        keys = self.tensor_keys
+        return self._logits(pairs.select(*self.discriminator_network.in_keys, strict=False))
+
+    def _logits(self, pairs: TensorDictBase, validate: bool = True) -> torch.Tensor:
+        key = self.tensor_keys.d_logits
         with network_parameters(self, "discriminator_network"):
-            out = self.discriminator_network(
-                pairs.select(*self.discriminator_network.in_keys, strict=False)
-            )
-        logits = require(out, keys.d_logits, group_name="discriminator output", loss_name=_NAME)
+            out = self.discriminator_network(pairs)
         batch = pairs.batch_size[0]
+        if not validate:
+            return out.get(key).reshape(batch)
+        logits = require(out, key, group_name="discriminator output", loss_name=_NAME)
         if logits.shape not in ((batch,), (batch, 1)):
             raise ValueError(
-                f"{_NAME}: {keys.d_logits!r} must have shape [B] or [B, 1] with B={batch}, "
+                f"{_NAME}: {key!r} must have shape [B] or [B, 1] with B={batch}, "
                 f"got {tuple(logits.shape)}"
             )
         return logits.reshape(batch)
 
-    def _groups(self, tensordict: TensorDictBase) -> dict[str, tuple[TensorDictBase, float]]:
+    def _groups(
+        self, tensordict: TensorDictBase, validate: bool
+    ) -> dict[str, tuple[TensorDictBase, float]]:
         keys = self.tensor_keys
         weights = {"policy": 1.0, "rl_expert": self.alpha, "human": 1 - self.alpha}
         groups = {}
         for name, weight in weights.items():
             key = getattr(keys, name)
-            group = source_group(tensordict, key, weight=weight, loss_name=_NAME)
-            if group is None:
-                continue
-            for entry in (keys.observation, keys.action):
-                require(group, entry, group_name=key, loss_name=_NAME)
-            groups[name] = (group, weight)
+            group = source_group(tensordict, key, weight=weight, loss_name=_NAME, validate=validate)
+            if group is not None:
+                groups[name] = (group, weight)
         return groups
+
+    def _pairs(self, groups: dict[str, tuple[TensorDictBase, float]], validate: bool) -> TensorDict:
+        """Every group's pairs, concatenated in the order of ``groups``."""
+        in_keys = self.discriminator_network.in_keys
+        values = {key: [] for key in in_keys}
+        for name, (group, _) in groups.items():
+            for key in in_keys:
+                if validate:
+                    values[key].append(
+                        require(
+                            group, key, group_name=getattr(self.tensor_keys, name), loss_name=_NAME
+                        )
+                    )
+                else:
+                    values[key].append(group.get(key))
+        total = sum(group.batch_size[0] for group, _ in groups.values())
+        pairs = TensorDict(batch_size=[total])
+        for key in in_keys:
+            pairs.set(key, torch.cat(values[key]))
+        return pairs
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        groups = self._groups(tensordict)
+        validate = validating(self)
+        groups = self._groups(tensordict, validate)
         names = list(groups)
         sizes = [groups[name][0].batch_size[0] for name in names]
         # One discriminator pass over every pair keeps batch-norm statistics and speed sane.
-        pairs = TensorDict(batch_size=[sum(sizes)])
-        for key in self.discriminator_network.in_keys:
-            pairs.set(key, torch.cat([groups[name][0].get(key) for name in names]))
-        logits = self.discriminator_logits(pairs)
+        logits = self._logits(self._pairs(groups, validate), validate)
 
         # Eq. (1) as one weighted sum over all pairs: BCE(x, 0) = softplus(x) for policy pairs,
         # BCE(x, 1) = softplus(-x) for expert pairs, each pair weighted by its source's weight
         # (over the source's size for the mean). Shapes: logits, sign, coef [B_pi + B_rl + B_h].
         layout = self._layout(names, sizes, logits)
-        per_pair = layout.coef * torch.nn.functional.softplus(layout.sign * logits)
-        loss = per_pair if self.reduction == "none" else per_pair.sum()
-
-        # Without an entropy bonus the entropy is a diagnostic only: no graph for it.
-        entropy = fn.bernoulli_entropy(logits if self.entropy_coef else logits.detach())
+        bce = F.softplus(layout.sign * logits)
+        loss = layout.coef * bce if self.reduction == "none" else torch.dot(layout.coef, bce)
         if self.entropy_coef:
+            entropy = fn.bernoulli_entropy(logits)
             loss = loss - self.entropy_coef * (
                 entropy if self.reduction == "none" else reduce(entropy, self.reduction)
             )
         out = {"loss_discriminator": loss}
         if self.use_grad_penalty:
             out["loss_gp"] = self._gradient_penalty(groups)
-        out.update(self._diagnostics(layout, logits.detach(), entropy.detach()))
+        out.update(self._diagnostics(layout, logits.detach()))
         return TensorDict(out, batch_size=[])
 
     def _layout(self, names: list[str], sizes: list[int], like: torch.Tensor) -> _PairLayout:
+        if is_compiling():
+            # Traced once into the graph as constants; a cache would be a side effect to trace.
+            return _PairLayout.build(names, sizes, self.alpha, self.reduction, like)
         # Batches of one run keep their sizes: the per-pair constants are built once per layout.
         key = (tuple(names), tuple(sizes), like.device, like.dtype)
         layout = self._layouts.get(key)
@@ -306,21 +367,21 @@ class MixedGAILLoss(LossModule):
             )
         return layout
 
-    def _diagnostics(
-        self, layout: _PairLayout, logits: torch.Tensor, entropy: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        # Per pair: was the discriminator right (policy: logit <= 0, expert: logit > 0), its D
-        # and its entropy; one product with the layout's rows averages them all.
-        correct = (logits > 0) ^ layout.is_policy
-        stats = torch.stack([correct.to(logits.dtype), torch.sigmoid(logits), entropy], -1)
-        means = (layout.members @ stats) / layout.counts  # [S + 1, 3]: per source, then all
-        rows = means.unbind()
+    def _diagnostics(self, layout: _PairLayout, logits: torch.Tensor) -> dict[str, torch.Tensor]:
+        # Per pair: x > 0, D and the Bernoulli entropy softplus(x) - x D (fn.bernoulli_entropy,
+        # reusing D); one product with the layout's rows sums them per source.
+        d = torch.sigmoid(logits)
+        stats = torch.cat([(logits > 0).to(logits.dtype), d, F.softplus(logits) - logits * d])
+        means = torch.addmv(layout.offset, layout.weight, stats) / layout.counts
+        values = means.unbind()
+        n_sources = len(layout.names)
         out = {}
-        for name, row in zip(layout.names, rows, strict=False):
-            out[f"disc_acc_{name}"], out[f"disc_mean_d_{name}"], _ = row.unbind()
+        for i, name in enumerate(layout.names):
+            out[f"disc_acc_{name}"] = values[i]
+            out[f"disc_mean_d_{name}"] = values[n_sources + i]
         if layout.balance is not None:
-            out["disc_acc"] = layout.balance @ means[:-1, 0]
-        out["disc_entropy"] = rows[-1][2]
+            out["disc_acc"] = torch.dot(layout.balance, means[:n_sources])
+        out["disc_entropy"] = values[-1]
         return out
 
     def _gradient_penalty(self, groups: dict[str, tuple[TensorDictBase, float]]) -> torch.Tensor:
@@ -330,16 +391,15 @@ class MixedGAILLoss(LossModule):
         experts = [(g, w) for name, (g, w) in groups.items() if name != "policy" and w > 0]
         # Expert pairs drawn from the alpha-mixture, one per policy pair: each source is chosen
         # with its weight, then a uniform pair within it.
-        pool = torch.cat([g.select(keys.observation, keys.action) for g, _ in experts], 0)
         probs = torch.cat([torch.full((g.batch_size[0],), w / g.batch_size[0]) for g, w in experts])
-        expert = pool[torch.multinomial(probs, batch, replacement=True).to(pool.device)]
-
-        mixed = {}
-        device = policy.device or policy.get(keys.observation).device
+        pair_keys = (keys.observation, keys.action)
+        device = policy.get(keys.observation).device
+        index = torch.multinomial(probs, batch, replacement=True).to(device)
         epsilon = torch.rand(batch, device=device)
-        for key in (keys.observation, keys.action):
+        mixed = {}
+        for key in pair_keys:
             p = policy.get(key).to(torch.get_default_dtype())
-            e = expert.get(key).to(torch.get_default_dtype())
+            e = torch.cat([g.get(key) for g, _ in experts])[index].to(p.dtype)
             eps = epsilon.reshape(batch, *([1] * (p.ndim - 1)))
             mixed[key] = (eps * p + (1 - eps) * e).requires_grad_(True)
         interpolates = TensorDict(mixed, batch_size=[batch])

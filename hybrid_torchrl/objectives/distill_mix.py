@@ -21,6 +21,7 @@ from hybrid_torchrl.objectives.common import (
     register_network,
     require,
     source_group,
+    validating,
 )
 
 _NAME = "DistillMixLoss"
@@ -55,9 +56,18 @@ class DistillMixLoss(LossModule):
         temperature: ``T > 0`` softening the teacher's Q-values. Default 0.1.
         reduction: ``"mean"`` (default), ``"sum"`` (per source, before weighting) or ``"none"``
             (the weighted per-state terms, ``[B_rl]`` and ``[B_human]``).
-        functional: functionalise the student, as torchrl's losses do by default (its
-            parameters then live in ``student_network_params``). ``False`` keeps it as a plain
-            submodule, like ``PPOLoss(functional=False)``: DDP-friendly, and a little faster.
+        functional: functionalise the student (its parameters then live in
+            ``student_network_params`` and are swapped into the network on each call), as
+            torchrl's losses do by default. Default ``False``: the student stays a plain
+            submodule, like ``PPOLoss(functional=False)``. This loss has no target network
+            (the teacher is frozen and held apart), so functionalising buys only ``vmap`` over
+            parameter sets, while the swap costs several percent of an update of a small
+            student on the CPU (see ``benchmarks/bench_losses.py``); a plain submodule also
+            suits DDP and FSDP. A state dict saved in either layout loads into the other.
+        validate: check the input's groups, keys and shapes, and that human action indices
+            lie in ``[0, n_actions)`` (which reads them: a device sync), on each call. Always
+            skipped while :func:`torch.compile` traces the loss, so a compiled ``forward`` is
+            one graph. Default ``True``.
 
     Input: a TensorDict of batch size ``[]`` with sub-TensorDicts ``"rl_expert"``
     (``"observation"``, optionally ``"teacher_action_value"``; batch ``[B_rl]``) and ``"human"``
@@ -69,6 +79,12 @@ class DistillMixLoss(LossModule):
     ``"ce_imitation"`` (unweighted cross-entropies), ``"human_accuracy"`` (the student's argmax
     equals the human action), ``"teacher_agreement"`` (the student's argmax equals the teacher's)
     and ``"entropy"`` (the student's mean policy entropy over all states in the input).
+
+    As for any torchrl loss (:func:`~tensordict.nn.dispatch`), the input can also be given as
+    keyword tensors named by the nested keys joined with ``"_"``: ``rl_expert_observation``,
+    ``rl_expert_teacher_action_value`` (without a teacher network), ``human_observation`` and
+    ``human_action`` (those of :attr:`in_keys`); the call then returns the tensors of
+    :attr:`out_keys` as a tuple, in that order.
 
     Examples:
         >>> import torch
@@ -119,10 +135,12 @@ class DistillMixLoss(LossModule):
         alpha: float = 0.93,
         temperature: float = 0.1,
         reduction: str = "mean",
-        functional: bool = True,
+        functional: bool = False,
+        validate: bool = True,
     ) -> None:
         super().__init__()
         self.alpha = check_alpha(alpha)
+        self.validate = bool(validate)
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         self.temperature = float(temperature)
@@ -157,62 +175,83 @@ class DistillMixLoss(LossModule):
 
     @property
     def out_keys(self) -> list[str]:
+        """The output keys for an input holding the groups of :attr:`in_keys`."""
         return [
             "loss_distill",
             "loss_imitation",
-            "ce_distill",
-            "ce_imitation",
-            "human_accuracy",
-            "teacher_agreement",
+            *(("ce_distill",) if self.alpha > 0 else ()),
+            *(("ce_imitation",) if self.alpha < 1 else ()),
+            *(("human_accuracy",) if self.alpha < 1 else ()),
+            *(("teacher_agreement",) if self.alpha > 0 else ()),
             "entropy",
         ]
 
-    def _student_logits(self, groups: dict[NestedKey, TensorDictBase]) -> list[torch.Tensor]:
-        """The student's logits on every group, from one forward pass over all their states."""
+    def _student_logits(
+        self, groups: dict[NestedKey, TensorDictBase], validate: bool
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The student's logits on all states, and per group, from one forward pass."""
         in_keys = self.student_network.in_keys
+        values = {key: [] for key in in_keys}
         for name, group in groups.items():
             for key in in_keys:
-                require(group, key, group_name=name, loss_name=_NAME)
+                if validate:
+                    values[key].append(require(group, key, group_name=name, loss_name=_NAME))
+                else:
+                    values[key].append(group.get(key))
         sizes = [group.batch_size[0] for group in groups.values()]
         states = TensorDict(batch_size=[sum(sizes)])
         for key in in_keys:
-            states.set(key, torch.cat([group.get(key) for group in groups.values()]))
+            states.set(key, torch.cat(values[key]))
         with network_parameters(self, "student_network"):
             out = self.student_network(states)
-        logits = require(out, self.tensor_keys.logits, group_name="student output", loss_name=_NAME)
+        key = self.tensor_keys.logits
+        if not validate:
+            logits = out.get(key)
+            return logits, list(logits.split(sizes))
+        logits = require(out, key, group_name="student output", loss_name=_NAME)
         if logits.ndim != 2 or logits.shape[0] != sum(sizes):
             raise ValueError(
-                f"{_NAME}: the student's {self.tensor_keys.logits!r} must have shape "
+                f"{_NAME}: the student's {key!r} must have shape "
                 f"[B, n_actions] with B={sum(sizes)}, got {tuple(logits.shape)}"
             )
-        return list(logits.split(sizes))
+        return logits, list(logits.split(sizes))
 
-    def _teacher_values(self, group: TensorDictBase, n_actions: int) -> torch.Tensor:
+    def _teacher_values(
+        self, group: TensorDictBase, n_actions: int, validate: bool
+    ) -> torch.Tensor:
         key = self.tensor_keys.teacher_action_value
         if self.teacher_network is not None:
             with torch.no_grad(), self.teacher_network_params.to_module(self.teacher_network):
                 out = self.teacher_network(
                     group.select(*self.teacher_network.in_keys, strict=False)
                 )
-            values = require(out, key, group_name="teacher output", loss_name=_NAME)
+            source, source_name = out, "teacher output"
         else:
-            values = require(group, key, group_name=self.tensor_keys.rl_expert, loss_name=_NAME)
-        if values.shape != (group.batch_size[0], n_actions):
-            raise ValueError(
-                f"{_NAME}: {key!r} must have shape [B, n_actions] = "
-                f"[{group.batch_size[0]}, {n_actions}], got {tuple(values.shape)}"
-            )
+            source, source_name = group, self.tensor_keys.rl_expert
+        if not validate:
+            values = source.get(key)
+        else:
+            values = require(source, key, group_name=source_name, loss_name=_NAME)
+            if values.shape != (group.batch_size[0], n_actions):
+                raise ValueError(
+                    f"{_NAME}: {key!r} must have shape [B, n_actions] = "
+                    f"[{group.batch_size[0]}, {n_actions}], got {tuple(values.shape)}"
+                )
         return values.detach().to(torch.get_default_dtype())
 
-    def _human_actions(self, group: TensorDictBase, n_actions: int) -> torch.Tensor:
+    def _human_actions(self, group: TensorDictBase, n_actions: int, validate: bool) -> torch.Tensor:
         key = self.tensor_keys.action
-        action = require(group, key, group_name=self.tensor_keys.human, loss_name=_NAME)
+        if validate:
+            action = require(group, key, group_name=self.tensor_keys.human, loss_name=_NAME)
+        else:
+            action = group.get(key)
         batch = group.batch_size[0]
         if action.shape == (batch, n_actions) and n_actions > 1:
             return action.argmax(-1)  # one-hot
         if action.shape in ((batch,), (batch, 1)) and not action.is_floating_point():
             action = action.reshape(batch).long()
-            if action.min() < 0 or action.max() >= n_actions:
+            # Reading the indices syncs with the device: a validation step only.
+            if validate and (action.min() < 0 or action.max() >= n_actions):
                 raise ValueError(
                     f"{_NAME}: human {key!r} indices must lie in [0, {n_actions}), got values "
                     f"in [{int(action.min())}, {int(action.max())}]"
@@ -227,8 +266,13 @@ class DistillMixLoss(LossModule):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        rl_group = source_group(tensordict, keys.rl_expert, weight=self.alpha, loss_name=_NAME)
-        human_group = source_group(tensordict, keys.human, weight=1 - self.alpha, loss_name=_NAME)
+        validate = validating(self)
+        rl_group = source_group(
+            tensordict, keys.rl_expert, weight=self.alpha, loss_name=_NAME, validate=validate
+        )
+        human_group = source_group(
+            tensordict, keys.human, weight=1 - self.alpha, loss_name=_NAME, validate=validate
+        )
         if rl_group is None and human_group is None:
             raise ValueError(
                 f"{_NAME}: the input holds neither {keys.rl_expert!r} nor {keys.human!r}"
@@ -239,33 +283,32 @@ class DistillMixLoss(LossModule):
             for k, g in ((keys.rl_expert, rl_group), (keys.human, human_group))
             if g is not None
         }
-        all_logits = self._student_logits(groups)
-        by_group = dict(zip(groups, all_logits, strict=True))
+        all_logits, per_group = self._student_logits(groups, validate)
+        by_group = dict(zip(groups, per_group, strict=True))
 
         if rl_group is not None:
             logits = by_group[keys.rl_expert]
-            teacher_probs = fn.temperature_softmax(
-                self._teacher_values(rl_group, logits.shape[-1]), self.temperature
-            )
-            ce = fn.soft_cross_entropy(logits, teacher_probs)
+            values = self._teacher_values(rl_group, logits.shape[-1], validate)
+            ce = fn.soft_cross_entropy(logits, fn.temperature_softmax(values, self.temperature))
             out["loss_distill"] = self.alpha * reduce(ce, self.reduction)
             out["ce_distill"] = ce.detach().mean()
-            out["teacher_agreement"] = (
-                (logits.argmax(-1) == teacher_probs.argmax(-1)).float().mean().detach()
-            )
+            # softmax keeps the order of the values: their argmax is the softened policy's
+            agree = logits.detach().argmax(-1) == values.argmax(-1)
+            out["teacher_agreement"] = agree.to(values.dtype).mean()
 
         if human_group is not None:
             logits = by_group[keys.human]
-            actions = self._human_actions(human_group, logits.shape[-1])
+            actions = self._human_actions(human_group, logits.shape[-1], validate)
             ce = fn.hard_cross_entropy(logits, actions)
             out["loss_imitation"] = (1 - self.alpha) * reduce(ce, self.reduction)
             out["ce_imitation"] = ce.detach().mean()
-            out["human_accuracy"] = (logits.argmax(-1) == actions).float().mean().detach()
+            hit = logits.detach().argmax(-1) == actions
+            out["human_accuracy"] = hit.to(logits.dtype).mean()
 
-        zero = all_logits[0].new_zeros(())
+        zero = all_logits.new_zeros(())
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
         # keys always exist for loggers and for torchrl's sum over "loss*" entries.
         out.setdefault("loss_distill", zero)
         out.setdefault("loss_imitation", zero)
-        out["entropy"] = fn.categorical_entropy(torch.cat(all_logits).detach()).mean()
+        out["entropy"] = fn.categorical_entropy(all_logits.detach()).mean()
         return TensorDict(out, batch_size=[])

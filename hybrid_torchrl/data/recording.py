@@ -310,6 +310,8 @@ def record_episodes(
             frames_per_batch=frames_per_batch,
             total_frames=-1 if max_frames is None else max_frames,
             max_frames_per_traj=max_frames_per_traj,
+            # The env as given, as make_collector does (torchrl 0.15 warns when it is unset).
+            auto_register_policy_transforms=False,
             **collector_kwargs,
         )
         try:

@@ -1,4 +1,4 @@
-.PHONY: setup format lint test reproduce
+.PHONY: setup format lint test reproduce docs
 setup:
 	bash scripts/setup.sh dev
 format: setup
@@ -12,3 +12,5 @@ test:
 	bash scripts/test.sh
 reproduce:
 	bash scripts/reproduce.sh apple --profile cpu
+docs: setup
+	.venv/bin/python -m sphinx -W --keep-going -b html docs docs/_build/html

@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "hybrid_torchrl.experiments.commands:register_evaluate",
     "bench": "hybrid_torchrl.apps.bench",
     "sweep": "hybrid_torchrl.experiments.commands:register_sweep",
+    "deviations": "hybrid_torchrl.experiments.commands:register_deviations",
     "torcs": "hybrid_torchrl.apps.torcs.cli",
 }
 

@@ -82,6 +82,9 @@ class DQNConfig:
     """Clip the rewards the learner sees to ``[-reward_clip, reward_clip]`` (0: off). DeepMind's
     Atari DQN, which Table I follows, clips to 1: Gopher's raw 20- and 100-point rewards make
     squared TD errors swing by orders of magnitude. Datasets and scores keep the real rewards."""
+    max_grad_norm: float = 10.0
+    """Clip the gradient's norm to this before each step (0: off). The paper states none;
+    Stable-Baselines3's DQN clips at 10, which keeps early TD errors from wrecking the net."""
     checkpoint_every: int = 50_000
     """Frames between checkpoints."""
     eval_every: int = 0
@@ -122,6 +125,8 @@ class DQNConfig:
             raise ValueError(f"dqn.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
         if self.reward_clip < 0:
             raise ValueError(f"dqn.reward_clip must be >= 0 (0: off), got {self.reward_clip}")
+        if self.max_grad_norm < 0:
+            raise ValueError(f"dqn.max_grad_norm must be >= 0 (0: off), got {self.max_grad_norm}")
         if self.eval_every < 0 or self.eval_episodes <= 0:
             raise ValueError(
                 f"dqn needs eval_every >= 0 (0: off) and eval_episodes > 0, got "
@@ -315,7 +320,8 @@ class _DQNLoop(TrainingLoop):
                 loss_value = self.loss(sample)["loss"]
                 self.optimizer.zero_grad()
                 loss_value.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), 10.0)
+                if config.max_grad_norm:
+                    torch.nn.utils.clip_grad_norm_(self.loss.parameters(), config.max_grad_norm)
                 self.optimizer.step()
                 self.target_updater.step()
                 self.updates += 1

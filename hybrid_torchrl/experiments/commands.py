@@ -1,4 +1,4 @@
-"""The reproduction commands: ``reproduce``, ``evaluate`` and ``sweep``.
+"""The reproduction commands: ``reproduce``, ``evaluate``, ``sweep`` and ``deviations``.
 
 ``reproduce`` and ``sweep`` take ``--seeds 0,1,2`` to run one chain per seed (in parallel with
 ``--max-parallel``, on this machine or a Ray cluster with ``--backend``) and write the combined
@@ -13,14 +13,15 @@ import time
 from pathlib import Path
 
 from hybrid_torchrl.experiments.chain import open_run, run_chain
-from hybrid_torchrl.experiments.config import PROFILES, load_config
+from hybrid_torchrl.experiments.config import PROFILES, config_deviations, load_config
+from hybrid_torchrl.experiments.deviations import deviations_table
 from hybrid_torchrl.experiments.evaluate import evaluate_run
 from hybrid_torchrl.experiments.layout import RunLayout
 from hybrid_torchrl.experiments.seeds import BACKENDS, parse_seeds, run_seeds
 from hybrid_torchrl.experiments.sweep import X_LABELS, parse_alphas, run_sweep
 from hybrid_torchrl.experiments.tasks import TASKS, make_task
 
-__all__ = ["register_evaluate", "register_reproduce", "register_sweep"]
+__all__ = ["register_deviations", "register_evaluate", "register_reproduce", "register_sweep"]
 
 
 def default_run_dir(env: str) -> Path:
@@ -184,4 +185,25 @@ def _sweep(args: argparse.Namespace) -> int:
             f"{'–' if x is None or math.isnan(x) else f'{x:.3g}'} | "
             f"{'yes' if row['pareto_optimal'] else 'no'} |"
         )
+    return 0
+
+
+def register_deviations(subparsers: argparse._SubParsersAction) -> None:
+    """Adds the ``deviations`` command."""
+    parser = subparsers.add_parser(
+        "deviations",
+        help="list where a profile departs from the paper, or fills a gap it leaves",
+        description="Prints the deviations table of a profile (with KEY=VALUE overrides): every "
+        "setting that differs from the paper or that the paper leaves open, with why. Every "
+        "report carries the same table.",
+    )
+    parser.add_argument("env", choices=sorted(TASKS))
+    parser.add_argument("--profile", default="cpu", choices=PROFILES)
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE")
+    parser.set_defaults(func=_deviations)
+
+
+def _deviations(args: argparse.Namespace) -> int:
+    config = load_config(args.env, args.profile, args.overrides)
+    print("\n".join(deviations_table(config_deviations(args.env, config))))
     return 0

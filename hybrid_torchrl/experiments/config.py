@@ -25,6 +25,7 @@ from hybrid_torchrl.algorithms.dqn import DQNConfig
 from hybrid_torchrl.algorithms.gail import GAILConfig
 from hybrid_torchrl.algorithms.student import StudentConfig
 from hybrid_torchrl.collectors import CollectorConfig
+from hybrid_torchrl.experiments.deviations import Deviation, check_reasons, deviations
 from hybrid_torchrl.modules import STUDENT_ACTIONS
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -317,6 +318,28 @@ SCHEMAS: dict[str, type[RunConfig]] = {
 def load_config(env: str, profile: str, overrides: list[str] | None = None) -> RunConfig:
     """Composes ``configs/<env>/<profile>.yaml`` with ``overrides`` and validates it against the
     env's schema (:data:`SCHEMAS`)."""
+    raw = _compose(env, profile, overrides)
+    raw.pop("paper_departures", None)
+    raw["profile"] = profile
+    return _validated(env, raw, f"{env}/{profile}")
+
+
+def paper_departures(env: str, profile: str) -> dict[str, str]:
+    """Why ``profile`` departs from the paper, by setting key: its YAML's ``paper_departures:``
+    (checked against :data:`~hybrid_torchrl.experiments.deviations.PAPER_SETTINGS`)."""
+    raw = _compose(env, profile, None)
+    return check_reasons(env, raw.get("paper_departures") or {}, f"{env}/{profile}")
+
+
+def config_deviations(env: str, config: RunConfig) -> list[Deviation]:
+    """The deviations table of ``config``, a run of ``env``'s profile ``config.profile``: a
+    value that differs from the profile's own is marked as set on the command line."""
+    return deviations(
+        env, config, paper_departures(env, config.profile), load_config(env, config.profile)
+    )
+
+
+def _compose(env: str, profile: str, overrides: list[str] | None) -> dict[str, Any]:
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
 
@@ -333,8 +356,8 @@ def load_config(env: str, profile: str, overrides: list[str] | None = None) -> R
     except HydraException as error:
         raise ValueError(f"bad config override: {error}") from error
     raw = OmegaConf.to_container(raw, resolve=True)
-    raw["profile"] = profile
-    return _validated(env, raw, f"{env}/{profile}")
+    check_reasons(env, raw.get("paper_departures") or {}, f"{env}/{profile}")
+    return raw
 
 
 def load_run_config(file: str | Path) -> RunConfig:

@@ -159,6 +159,8 @@ class Task:
         footage_exclude_keys: keys not kept in footage.
         rest_action: the action of a player who does nothing (the always-resting control
             agent of the human-likeness tests).
+        score_note: what a reader must know before reading the scores (a game calibrated to
+            the paper's table, say); the report prints it above the table.
     """
 
     name: str
@@ -180,6 +182,7 @@ class Task:
     footage_seconds: float = 60.0
     footage_exclude_keys: tuple = ("collector", "observation", ("next", "observation"))
     rest_action: Any = None
+    score_note: str = ""
 
     @property
     def eval_env(self) -> EnvFactory:

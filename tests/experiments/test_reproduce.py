@@ -71,6 +71,10 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
         assert 0.0 <= float(rows[agent]["human_agreement"]) <= 1.0
     report = (run / "report.md").read_text()
     assert "human-proxy data (`human_proxy`), not human play" in report
+    assert "**Calibration:** the Apple game's rules" in report
+    departures = report.split("## Departures from the paper", 1)[1]
+    assert "| Frame skip (Table I) | – | 4 | 1 | departs |" in departures
+    assert "smoke: toy size, for tests only" in departures
     for chart in ("scores.png", "learning_curves.png"):
         assert (run / chart).stat().st_size > 1000
     rl = ExpertDataset.open(run / "data" / "rl_expert")

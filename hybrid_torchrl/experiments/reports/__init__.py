@@ -23,6 +23,8 @@ from hybrid_torchrl.evaluation.human_likeness import (
 )
 from hybrid_torchrl.evaluation.run_judge import RunJudge, judge_unavailable_reason
 from hybrid_torchrl.experiments.agents import CONTROLS, load_agents
+from hybrid_torchrl.experiments.config import config_deviations
+from hybrid_torchrl.experiments.deviations import deviations_markdown
 from hybrid_torchrl.experiments.reports.common import (
     format_interval,
     format_value,
@@ -230,6 +232,8 @@ def write_report(run: Run) -> dict[str, Any]:
     lines += source_banner(layout.human_label, task.play_command, report.person_note)
     if config.compute_note:
         lines += [f"**Compute:** {config.compute_note}", ""]
+    if task.score_note:
+        lines += [f"**Calibration:** {task.score_note}.", ""]
     lines += report.tables(run, rows, human_test)
     lines += ["", "## Human-likeness: a two-sample test per agent", ""]
     lines += likeness_table(rows)
@@ -259,6 +263,10 @@ def write_report(run: Run) -> dict[str, Any]:
         *report.settings(run),
         f"- determinism: {determinism_note(run)}",
         f"- machine: {platform.machine()}, torch {torch.__version__}",
+        "",
+        "## Departures from the paper",
+        "",
+        *deviations_markdown(config_deviations(task.name, config), profile=config.profile),
         "",
     ]
     lines += timings_section(layout.ledger_file)

@@ -73,4 +73,10 @@ def apple_task(config: Any) -> Task:
         eval_exclude_keys=("collector", "observation", ("next", "observation")),
         rollout_metadata={"fps": game.ticks_per_second},
         rest_action=torch.tensor(REST),
+        score_note=(
+            "the Apple game's rules (`AppleGameConfig`) were chosen so that greedy play takes "
+            "about 37 apples an episode and the human proxy about half as many, as DQN (36.27) "
+            "and the human (18.71) did in the paper's Table V: the ordering of the teacher and "
+            "the proxy is built into the game, not an independent result"
+        ),
     )

@@ -22,3 +22,14 @@ evaluation:
 c2st:
   permutations: 19    # p-values down to 0.05: enough to exercise the test, at a fifth of its cost
   bootstrap: 50
+paper_departures:
+  dqn.total_frames: "smoke: toy size, for tests only"
+  dqn.buffer_size: "smoke: toy size, for tests only"
+  dqn.learning_starts: "smoke: toy size, for tests only"
+  dqn.eps_frames: "smoke: toy size, for tests only"
+  data.human_frames: "smoke: toy size, for tests only"
+  data.rl_expert_frames: "smoke: toy size, for tests only"
+  student.train_size: "smoke: toy size, for tests only"
+  student.test_size: "smoke: toy size, for tests only"
+  student.epochs: "smoke: toy size, for tests only"
+  evaluation.episodes: "smoke: toy size, for tests only"

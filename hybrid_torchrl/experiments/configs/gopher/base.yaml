@@ -73,3 +73,6 @@ c2st:                   # the per-agent two-sample test of human-likeness
 resources:              # what a seed asks of a Ray cluster (--seeds ... --backend ray)
   cpus: 1
   gpus: 0
+# Why each value departs from the paper (the report's deviations table shows them):
+paper_departures:
+  evaluation.student_actions: "the human proxy taps FIRE in a small share of its steps, so FIRE is never a state's most likely action and a greedy student never fires"

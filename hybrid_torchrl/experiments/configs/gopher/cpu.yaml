@@ -48,3 +48,22 @@ student:
   hidden: [256]
 evaluation:
   episodes: 30
+# Why each value departs from the paper (the report's deviations table shows them):
+paper_departures:
+  dqn.total_frames: "cpu budget: the compact-state MLP teacher trains in minutes"
+  dqn.lr: "cpu budget: the MLP teacher takes larger steps than Table I's CNN"
+  dqn.batch_size: "cpu budget: fewer, larger updates"
+  dqn.loss_function: "DeepMind's DQN training convention (Huber loss) for the compact-state teacher"
+  dqn.buffer_size: "cpu budget: scaled with the 400k frames of training"
+  dqn.eps_end: "cpu budget: scaled with the shorter training"
+  dqn.eps_frames: "cpu budget: scaled with the 400k frames of training"
+  dqn.obs_key: "cpu budget: a Nature-CNN update costs tens of ms of a CPU core; the teacher sees the 100-number compact state read off the frames"
+  dqn.double_dqn: "Double DQN (van Hasselt et al., 2016) for the compact-state teacher"
+  dqn.target_update_interval: "cpu budget: scaled with the shorter training"
+  dqn.hidden: "an MLP over the compact state (no CNN)"
+  dqn.eval_every: "DQN's greedy score swings from one stretch of training to the next: the best of the validation games is kept"
+  student.lr: "cpu budget: 3 epochs instead of 20"
+  student.epochs: "cpu budget: 3 epochs over the paper's 50,000 / 5,000 split"
+  student.hidden: "the smaller torso of the first DQN paper (Mnih et al., 2013)"
+  student.cnn: "the smaller torso of the first DQN paper (Mnih et al., 2013): a Nature-CNN epoch is too slow for 2 cores"
+  evaluation.episodes: "cpu budget: 30 games per agent, each cut at 4,500 steps"

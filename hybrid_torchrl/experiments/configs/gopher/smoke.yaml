@@ -34,3 +34,19 @@ evaluation:
 c2st:
   permutations: 19    # p-values down to 0.05: enough to exercise the test, at a fifth of its cost
   bootstrap: 50
+paper_departures:
+  dqn.total_frames: "smoke: toy size, for tests only"
+  dqn.batch_size: "smoke: toy size, for tests only"
+  dqn.buffer_size: "smoke: toy size, for tests only"
+  dqn.learning_starts: "smoke: toy size, for tests only"
+  dqn.eps_frames: "smoke: toy size, for tests only"
+  dqn.num_envs: "smoke: toy size, for tests only"
+  dqn.hidden: "smoke: toy size, for tests only"
+  dqn.eval_every: "smoke: toy size, for tests only"
+  data.human_frames: "smoke: toy size, for tests only"
+  data.rl_expert_frames: "smoke: toy size, for tests only"
+  student.train_size: "smoke: toy size, for tests only"
+  student.test_size: "smoke: toy size, for tests only"
+  student.epochs: "smoke: toy size, for tests only"
+  student.hidden: "smoke: toy size, for tests only"
+  evaluation.episodes: "smoke: toy size, for tests only"

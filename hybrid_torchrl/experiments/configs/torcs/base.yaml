@@ -79,3 +79,6 @@ c2st:                   # the per-agent two-sample test of human-likeness
 resources:              # what a seed asks of a Ray cluster (--seeds ... --backend ray)
   cpus: 1
   gpus: 0
+# Why each value departs from the paper (the report's deviations table shows them):
+paper_departures:
+  env.obstacles: "no parked cars unless env.obstacles is set: the human proxy does not steer around them yet"

@@ -39,3 +39,13 @@ evaluation:
   episodes: 10
 judge:
   window: 20   # 2 s at 10 steps per second
+# Why each value departs from the paper (the report's deviations table shows them):
+paper_departures:
+  ddpg.total_frames: "cpu budget: 2e5 steps so that the chain fits in about an hour"
+  ddpg.critic_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
+  ddpg.actor_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
+  ddpg.epoch_cycles: "cpu budget: scaled with the shorter training"
+  ddpg.buffer_size: "cpu budget: 2e5 steps of training"
+  ddpg.batch_size: "with the 128x128 networks"
+  data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
+  env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"

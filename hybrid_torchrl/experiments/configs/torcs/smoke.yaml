@@ -31,3 +31,10 @@ judge:
 c2st:
   permutations: 19    # p-values down to 0.05: enough to exercise the test, at a fifth of its cost
   bootstrap: 50
+paper_departures:
+  ddpg.total_frames: "smoke: toy size, for tests only"
+  ddpg.epoch_cycles: "smoke: toy size, for tests only"
+  ddpg.train_steps: "smoke: toy size, for tests only"
+  ddpg.batch_size: "smoke: toy size, for tests only"
+  env.max_episode_seconds: "smoke: toy size, for tests only"
+  data.human_episodes: "smoke: toy size, for tests only"

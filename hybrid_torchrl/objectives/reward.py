@@ -36,6 +36,25 @@ class DiscriminatorReward(TensorDictModuleBase):
         reward_key: where the reward goes. Default ``("next", "reward")``, shape ``[*B, 1]``.
         env_reward_key: where the environment's reward is kept, or ``None`` to drop it.
             Default ``("next", "env_reward")``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> class Disc(torch.nn.Module):  # logit = observation * action
+        ...     def forward(self, observation, action):
+        ...         return observation * action
+        >>> disc = TensorDictModule(Disc(), ["observation", "action"], ["d_logits"])
+        >>> batch = TensorDict({
+        ...     "observation": torch.tensor([[1.0], [0.0]]),
+        ...     "action": torch.tensor([[2.0], [5.0]]),
+        ...     "next": {"reward": torch.tensor([[1.0], [1.0]])},
+        ... }, batch_size=[2])
+        >>> batch = DiscriminatorReward(disc)(batch)
+        >>> batch["next", "reward"].squeeze(-1)  # softplus of the logits 2 and 0
+        tensor([2.1269, 0.6931])
+        >>> batch["next", "env_reward"].squeeze(-1)
+        tensor([1., 1.])
     """
 
     def __init__(

@@ -14,6 +14,17 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
     The previous checkpoint stays intact until the new one is fully on disk, so a process
     killed while saving never loses the last good checkpoint.
+
+    Examples:
+        >>> import tempfile, torch
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> path = f"{folder.name}/checkpoint.pt"
+        >>> save_checkpoint(path, {"frames": 1000, "model": torch.nn.Linear(2, 1).state_dict()})
+        >>> load_checkpoint(path)["frames"]
+        1000
+        >>> load_checkpoint(f"{folder.name}/missing.pt") is None
+        True
+        >>> folder.cleanup()
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

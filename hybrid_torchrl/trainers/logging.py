@@ -114,6 +114,16 @@ def make_logger(
     Raises:
         ValueError: ``backend`` is not one of :data:`BACKENDS`, or ``exp_name``/``log_dir`` is
             empty.
+
+    Examples:
+        >>> import tempfile
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> logger = make_logger("csv", exp_name="dqn", log_dir=folder.name)
+        >>> logger.log_scalar("train/score/mean", 3.0, step=0)
+        >>> close_logger(logger)
+        >>> (run_dir(logger) / "scalars" / "train" / "score" / "mean.csv").read_text().split()
+        ['0,3.0']
+        >>> folder.cleanup()
     """
     if backend not in BACKENDS:
         raise ValueError(f"Unknown logger backend {backend!r}; expected one of {list(BACKENDS)}.")

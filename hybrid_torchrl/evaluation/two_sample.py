@@ -163,6 +163,29 @@ class ClassifierTwoSampleTest:
         bootstrap: bootstrap resamples for the interval.
         l2: weight of the discriminant's L2 penalty (on standardised inputs).
         seed: seed of the folds, the bootstrap and the permutations.
+
+    Examples:
+        Toy play: the reference takes action 0 one step in four and actions 1-3 otherwise; an
+        agent playing the same way cannot be told apart, one always taking action 0 can.
+
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> g = torch.Generator().manual_seed(0)
+        >>> def episodes(n, share_of_action_0):
+        ...     def one():
+        ...         first = torch.rand(64, generator=g) < share_of_action_0
+        ...         action = torch.where(first, 0, torch.randint(1, 4, (64,), generator=g))
+        ...         return TensorDict({"state": torch.randn(64, 2, generator=g), "action": action},
+        ...                           [64])
+        ...     return [one() for _ in range(n)]
+        >>> human = episodes(10, 0.25)
+        >>> c2st = ClassifierTwoSampleTest(window=16, n_actions=4, permutations=19, bootstrap=50)
+        >>> alike = c2st.test(episodes(10, 0.25), human)
+        >>> alike.p_value > 0.05, alike.identified_as_human_pct > 25
+        (True, True)
+        >>> machine = c2st.test(episodes(10, 1.0), human)
+        >>> machine.identified_as_human_pct, machine.p_value  # told apart: 1 / (1 + 19)
+        (0.0, 0.05)
     """
 
     def __init__(

@@ -29,6 +29,13 @@ def temperature_softmax(action_values: torch.Tensor, temperature: float) -> torc
 
     Returns:
         Probabilities of shape ``[B, n_actions]``.
+
+    Examples:
+        >>> q = torch.tensor([[1.0, 1.1, 0.0]])
+        >>> temperature_softmax(q, 1.0)  # close Q-values give close probabilities
+        tensor([[0.4044, 0.4469, 0.1488]])
+        >>> temperature_softmax(q, 0.1)  # the paper's T: mostly the best action
+        tensor([[2.6894e-01, 7.3105e-01, 1.2210e-05]])
     """
     if temperature <= 0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
@@ -87,6 +94,13 @@ def discriminator_reward(logits: torch.Tensor, kind: RewardKind = "gail") -> tor
     Args:
         logits: raw discriminator logits, any shape.
         kind: one of ``"gail"``, ``"log_d"``, ``"logit"``.
+
+    Examples:
+        >>> x = torch.tensor([-2.0, 0.0, 2.0])  # from policy-like to expert-like pairs
+        >>> discriminator_reward(x, "gail")
+        tensor([0.1269, 0.6931, 2.1269])
+        >>> discriminator_reward(x, "log_d")
+        tensor([-2.1269, -0.6931, -0.1269])
     """
     if kind == "gail":
         return F.softplus(logits)

@@ -49,6 +49,16 @@ class CollectorConfig:
     Raises:
         ValueError: for an unknown backend, ``num_workers < 1``, ``num_workers > 1`` with
             ``"single"``, or a non-bool ``sync``.
+
+    Examples:
+        >>> import dataclasses
+        >>> config = CollectorConfig(backend="multiprocess", num_workers=4)
+        >>> dataclasses.asdict(config)
+        {'backend': 'multiprocess', 'num_workers': 4, 'sync': True}
+        >>> CollectorConfig(backend="single", num_workers=2)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: collector.num_workers must be 1 with backend 'single' ...
     """
 
     backend: str = "single"

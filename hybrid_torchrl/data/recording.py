@@ -47,6 +47,15 @@ def split_episodes(
 
     Raises:
         ValueError: if ``batch`` is not ``[T]`` or ``[N, T]`` or lacks ``done_key``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> done = torch.tensor([False, True, False, False, True, False]).unsqueeze(-1)
+        >>> batch = TensorDict({"step": torch.arange(6), "next": {"done": done}}, [6])
+        >>> episodes, tails = split_episodes(batch)
+        >>> [episode["step"].tolist() for episode in episodes], tails[0]["step"].tolist()
+        ([[0, 1], [2, 3, 4]], [5])
     """
     rows = _env_rows(batch, done_key)
     finished: list[tuple[int, int, TensorDictBase]] = []

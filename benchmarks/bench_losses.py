@@ -12,9 +12,16 @@ contenders, and each figure is the median of ``--repeats`` rounds after one warm
 - ``mixed_gail_updates_per_s``: :class:`~hybrid_torchrl.objectives.MixedGAILLoss` (alpha 0.5) on
   a TORCS-sized discriminator (65 features + 2 actions, hidden 100x100) against the plain-PyTorch
   Eq. (1) on raw logits. Batches: 64 policy, 32 RL-expert, 32 human pairs.
-- ``..._functional_false``: the same with ``functional=False`` (the network kept as a plain
-  submodule, as torchrl's ``PPOLoss(functional=False)``), which skips swapping the parameters
-  into the network on each call.
+- The figures without a suffix measure each loss as constructed by default (``functional=False``:
+  the network a plain submodule, as torchrl's ``PPOLoss(functional=False)``).
+- ``..._functional_true``: the same with ``functional=True``, which swaps the parameters into the
+  network on each call, as torchrl's losses do by default.
+- ``..._compiled``: ``torch.compile(loss)`` (inductor) in the same eager update loop (backward
+  and Adam step uncompiled), against the same eager plain-PyTorch baseline;
+  ``..._compiled_vs_compiled_plain``: the same against the plain-PyTorch maths compiled the
+  same way (``torch.compile`` of the function computing the loss). Compilation happens before
+  the timed rounds; ``--no-compile`` leaves these figures out, and ``--quick`` leaves out the
+  CNN's (compiling it takes about a minute on a 2-core machine).
 - ``mixed_gail_vs_torchrl_gail_updates_per_s``: the same MixedGAILLoss update against torchrl's
   ``GAILLoss`` on the same 128 pairs (its expert side is the 64 RL-expert and human pairs
   together; its network ends with a sigmoid, since GAILLoss applies ``BCELoss`` to
@@ -26,13 +33,14 @@ at least as fast as torchrl's GAILLoss (ratio >= 1). A loss that misses a goal i
 dominant functions printed (``--profile``: always).
 
 Usage: ``python benchmarks/bench_losses.py [--quick] [--iters 20] [--cnn-iters 1] [--repeats 25]
-[--threads 1] [--nets mlp cnn] [--profile]``
+[--threads 1] [--nets mlp cnn] [--profile] [--no-compile] [--clock wall|cpu]``
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import time
 from collections.abc import Callable
 
 import torch
@@ -98,7 +106,9 @@ def distill_batch(obs_shape: tuple[int, ...], batch: int, generator: torch.Gener
     )
 
 
-def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None]]:
+def distill_contenders(
+    net_kind: str, batch: int, *, compiled: bool
+) -> dict[str, Callable[[], None]]:
     generator = torch.Generator().manual_seed(0)
     if net_kind == "cnn":
         obs_shape, hidden = (4, 84, 84), [512]
@@ -108,13 +118,12 @@ def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None
     torch.manual_seed(0)
     net = DiscretePolicyNet(obs_shape, N_ACTIONS, hidden=hidden, dropout=0.5)
 
-    # The project's loss, with its network functionalised (the default) or kept as it is.
-    def loss_stepper(functional: bool) -> Callable[[], None]:
+    # The project's loss as constructed by default, with its network functionalised, or compiled.
+    def loss_stepper(compile_loss: bool = False, **kwargs) -> Callable[[], None]:
         student = TensorDictModule(copy.deepcopy(net), in_keys=["observation"], out_keys=["logits"])
-        loss = DistillMixLoss(
-            student, alpha=ALPHA_DISTILL, temperature=TEMPERATURE, functional=functional
-        )
-        loss_optim = torch.optim.Adam(loss.parameters(), lr=LR)
+        module = DistillMixLoss(student, alpha=ALPHA_DISTILL, temperature=TEMPERATURE, **kwargs)
+        loss_optim = torch.optim.Adam(module.parameters(), lr=LR)
+        loss = torch.compile(module) if compile_loss else module
 
         def loss_step() -> None:
             out = loss(data)
@@ -126,24 +135,43 @@ def distill_contenders(net_kind: str, batch: int) -> dict[str, Callable[[], None
         return loss_step
 
     # The same maths by hand.
-    plain_net = copy.deepcopy(net)
-    plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
     rl_obs, q_values = data["rl_expert", "observation"], data["rl_expert", "teacher_action_value"]
     human_obs, human_action = data["human", "observation"], data["human", "action"]
 
-    def plain_step() -> None:
+    def plain_loss(net: torch.nn.Module) -> torch.Tensor:
         teacher = torch.softmax(q_values / TEMPERATURE, dim=-1)
-        distill = -(teacher * torch.log_softmax(plain_net(rl_obs), dim=-1)).sum(-1).mean()
-        imitation = F.cross_entropy(plain_net(human_obs), human_action)
-        total = ALPHA_DISTILL * distill + (1 - ALPHA_DISTILL) * imitation
+        distill = -(teacher * torch.log_softmax(net(rl_obs), dim=-1)).sum(-1).mean()
+        imitation = F.cross_entropy(net(human_obs), human_action)
+        return ALPHA_DISTILL * distill + (1 - ALPHA_DISTILL) * imitation
+
+    contenders = {
+        "plain": plain_stepper(plain_loss, net),
+        "loss": loss_stepper(),
+        "loss_functional": loss_stepper(functional=True),
+    }
+    if compiled:
+        contenders["plain_compiled"] = plain_stepper(torch.compile(plain_loss), net)
+        contenders["loss_compiled"] = loss_stepper(compile_loss=True)
+    return contenders
+
+
+def plain_stepper(
+    loss_of: Callable[[torch.nn.Module], torch.Tensor], net: torch.nn.Module
+) -> Callable[[], None]:
+    """An Adam update of a copy of ``net`` on ``loss_of(net)``, written out in plain PyTorch."""
+    plain_net = copy.deepcopy(net)
+    plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
+
+    def plain_step() -> None:
+        total = loss_of(plain_net)
         plain_optim.zero_grad()
         total.backward()
         plain_optim.step()
 
-    return {"plain": plain_step, "loss": loss_stepper(True), "loss_module": loss_stepper(False)}
+    return plain_step
 
 
-def gail_contenders() -> dict[str, Callable[[], None]]:
+def gail_contenders(*, compiled: bool) -> dict[str, Callable[[], None]]:
     generator = torch.Generator().manual_seed(0)
     sizes = {"policy": 64, "rl_expert": 32, "human": 32}
     groups = {
@@ -160,15 +188,16 @@ def gail_contenders() -> dict[str, Callable[[], None]]:
     torch.manual_seed(0)
     net = Discriminator(OBS_DIM, ACTION_DIM, hidden=(100, 100))
 
-    def mixed_stepper(functional: bool) -> Callable[[], None]:
-        mixed = MixedGAILLoss(
+    def mixed_stepper(compile_loss: bool = False, **kwargs) -> Callable[[], None]:
+        module = MixedGAILLoss(
             TensorDictModule(
                 copy.deepcopy(net), in_keys=["observation", "action"], out_keys=["d_logits"]
             ),
             alpha=ALPHA_GAIL,
-            functional=functional,
+            **kwargs,
         )
-        mixed_optim = torch.optim.Adam(mixed.parameters(), lr=LR)
+        mixed_optim = torch.optim.Adam(module.parameters(), lr=LR)
+        mixed = torch.compile(module) if compile_loss else module
 
         def mixed_step() -> None:
             total = mixed(data)["loss_discriminator"]
@@ -178,24 +207,19 @@ def gail_contenders() -> dict[str, Callable[[], None]]:
 
         return mixed_step
 
-    plain_net = copy.deepcopy(net)
-    plain_optim = torch.optim.Adam(plain_net.parameters(), lr=LR)
     observations = torch.cat([groups[name]["observation"] for name in sizes])
     actions = torch.cat([groups[name]["action"] for name in sizes])
     split = list(sizes.values())
 
-    def plain_step() -> None:
-        logits = plain_net(observations, actions).squeeze(-1)
+    def plain_loss(net: torch.nn.Module) -> torch.Tensor:
+        logits = net(observations, actions).squeeze(-1)
         policy, rl_expert, human = logits.split(split)
         # Eq. (1) on raw logits: -log(1 - D) = softplus(x), -log D = softplus(-x).
-        total = (
+        return (
             F.softplus(policy).mean()
             + ALPHA_GAIL * F.softplus(-rl_expert).mean()
             + (1 - ALPHA_GAIL) * F.softplus(-human).mean()
         )
-        plain_optim.zero_grad()
-        total.backward()
-        plain_optim.step()
 
     gail_net = copy.deepcopy(net)
     gail = GAILLoss(
@@ -222,12 +246,34 @@ def gail_contenders() -> dict[str, Callable[[], None]]:
         total.backward()
         gail_optim.step()
 
-    return {
-        "plain": plain_step,
+    contenders = {
+        "plain": plain_stepper(plain_loss, net),
         "gail": gail_step,
-        "mixed": mixed_stepper(True),
-        "mixed_module": mixed_stepper(False),
+        "loss": mixed_stepper(),
+        "loss_functional": mixed_stepper(functional=True),
     }
+    if compiled:
+        contenders["plain_compiled"] = plain_stepper(torch.compile(plain_loss), net)
+        contenders["loss_compiled"] = mixed_stepper(compile_loss=True)
+    return contenders
+
+
+# name in the contenders -> metric suffix, label in the goal lines
+VARIANTS = {
+    "loss": ("", " (default: functional=False)"),
+    "loss_functional": ("_functional_true", ", functional=True"),
+    "loss_compiled": ("_compiled", ", torch.compile"),
+}
+
+
+def compile_now(steps: dict[str, Callable[[], None]]) -> None:
+    """Runs the compiled contenders twice, so that compilation is outside the timed rounds."""
+    for name, step in steps.items():
+        if name.endswith("_compiled"):
+            start = time.perf_counter()
+            step()
+            step()
+            note(f"{name}: compiled in {time.perf_counter() - start:.1f} s")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -239,6 +285,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--nets", nargs="+", default=["mlp", "cnn"], choices=["mlp", "cnn"])
     parser.add_argument("--profile", action="store_true", help="profile even if goals are met")
+    parser.add_argument(
+        "--no-compile",
+        dest="compile",
+        action="store_false",
+        help="leave out the torch.compile figures (compiling takes tens of seconds)",
+    )
     parser.add_argument(
         "--clock",
         choices=["wall", "cpu"],
@@ -263,38 +315,36 @@ def main(argv: list[str] | None = None) -> None:
     figures = []
     for net_kind in args.nets:
         count = cnn_iters if net_kind == "cnn" else iters
-        steps = distill_contenders(net_kind, batch=32)
+        # Compiling the CNN takes about a minute here: a quick run leaves it out.
+        compiled = args.compile and not (args.quick and net_kind == "cnn")
+        steps = distill_contenders(net_kind, batch=32, compiled=compiled)
+        compile_now(steps)
         times = interleaved_times(
             {name: repeat_updates(step, count) for name, step in steps.items()},
             repeats=repeats,
             clock=args.clock,
         )
-        rate, plain = count / times["loss"], count / times["plain"]
-        module_rate = count / times["loss_module"]
-        figures.append(
-            figure(BENCHMARK, f"distill_mix_updates_per_s_{net_kind}", rate, PLAIN, plain)
-        )
-        figures.append(
-            figure(
-                BENCHMARK,
-                f"distill_mix_updates_per_s_{net_kind}_functional_false",
-                module_rate,
-                PLAIN,
-                plain,
+        rates = {name: count / seconds for name, seconds in times.items()}
+        plain = rates["plain"]
+        for name, (suffix, label) in VARIANTS.items():
+            if name not in rates:
+                continue
+            metric = f"distill_mix_updates_per_s_{net_kind}{suffix}"
+            figures.append(figure(BENCHMARK, metric, rates[name], PLAIN, plain))
+            check_goal(
+                f"DistillMixLoss ({net_kind}{label}) vs plain PyTorch",
+                rates[name] / plain,
+                OVERHEAD_GOAL,
             )
-        )
-        check_goal(f"DistillMixLoss ({net_kind}) vs plain PyTorch", rate / plain, OVERHEAD_GOAL)
-        check_goal(
-            f"DistillMixLoss ({net_kind}, functional=False) vs plain PyTorch",
-            module_rate / plain,
-            OVERHEAD_GOAL,
-        )
-        if args.profile or rate / plain < OVERHEAD_GOAL:
+        if "loss_compiled" in rates:
+            figures.append(compiled_figure(f"distill_mix_updates_per_s_{net_kind}", rates))
+        if args.profile or rates["loss"] / plain < OVERHEAD_GOAL:
             profile(
                 f"{count} DistillMixLoss ({net_kind}) updates", repeat_updates(steps["loss"], count)
             )
 
-    steps = gail_contenders()
+    steps = gail_contenders(compiled=args.compile)
+    compile_now(steps)
     times = interleaved_times(
         {name: repeat_updates(step, iters) for name, step in steps.items()},
         repeats=repeats,
@@ -302,10 +352,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     rates = {name: iters / seconds for name, seconds in times.items()}
     plain, gail = rates["plain"], rates["gail"]
-    for name, suffix, label in (
-        ("mixed", "", ""),
-        ("mixed_module", "_functional_false", ", functional=False"),
-    ):
+    for name, (suffix, label) in VARIANTS.items():
+        if name not in rates:
+            continue
         figures.append(
             figure(BENCHMARK, f"mixed_gail_updates_per_s{suffix}", rates[name], PLAIN, plain)
         )
@@ -320,11 +369,24 @@ def main(argv: list[str] | None = None) -> None:
         )
         check_goal(f"MixedGAILLoss{label} vs plain PyTorch", rates[name] / plain, OVERHEAD_GOAL)
         check_goal(f"MixedGAILLoss{label} vs torchrl GAILLoss", rates[name] / gail, 1.0)
-    mixed = rates["mixed"]
+    if "loss_compiled" in rates:
+        figures.append(compiled_figure("mixed_gail_updates_per_s", rates))
+    mixed = rates["loss"]
     if args.profile or mixed / plain < OVERHEAD_GOAL or mixed < gail:
-        profile(f"{iters} MixedGAILLoss updates", repeat_updates(steps["mixed"], iters))
+        profile(f"{iters} MixedGAILLoss updates", repeat_updates(steps["loss"], iters))
         profile(f"{iters} torchrl GAILLoss updates", repeat_updates(steps["gail"], iters))
     emit(figures)
+
+
+def compiled_figure(metric: str, rates: dict[str, float]) -> dict[str, object]:
+    """The compiled loss against the plain maths compiled the same way."""
+    return figure(
+        BENCHMARK,
+        f"{metric}_compiled_vs_compiled_plain",
+        rates["loss_compiled"],
+        "plain PyTorch, same maths, its loss function compiled: updates/s",
+        rates["plain_compiled"],
+    )
 
 
 if __name__ == "__main__":

@@ -371,7 +371,8 @@ class MixedGAILLoss(LossModule):
         # Per pair: x > 0, D and the Bernoulli entropy softplus(x) - x D (fn.bernoulli_entropy,
         # reusing D); one product with the layout's rows sums them per source.
         d = torch.sigmoid(logits)
-        stats = torch.cat([(logits > 0).to(logits.dtype), d, F.softplus(logits) - logits * d])
+        entropy = torch.addcmul(F.softplus(logits), logits, d, value=-1)
+        stats = torch.cat([logits > 0, d, entropy])  # the booleans promoted to logits.dtype
         means = torch.addmv(layout.offset, layout.weight, stats) / layout.counts
         values = means.unbind()
         n_sources = len(layout.names)

@@ -60,7 +60,11 @@ def test_distill_mix_student_beats_a_random_policy(tmp_path: Path) -> None:
     run = run_example("distill_mix", tmp_path / "run")
     results = json.loads((run / "results.json").read_text())
 
-    assert results["student"]["mean_return"] > results["random"]["mean_return"], results
+    student, random = results["student"]["mean_return"], results["random"]["mean_return"]
+    assert student > random, results
+    # Well beyond luck: a student trained for a single step scores 1.7 times the random policy
+    # at this seed, trained ones 8 to 12 times (seeds 0 to 4).
+    assert student > 3 * random, results
     datasets = check_datasets(run)
     # The teacher's Q-values were recorded with its states, for the distillation term.
     assert "teacher_action_value" in datasets["rl_expert"].specs

@@ -15,7 +15,7 @@ import hybrid_torchrl
 
 project = "hybrid-torchrl"
 author = "hybrid-torchrl developers"
-copyright = "hybrid-torchrl developers"  # noqa: A001 (Sphinx's name for it)
+copyright = "hybrid-torchrl developers"
 release = version = hybrid_torchrl.__version__
 
 extensions = [

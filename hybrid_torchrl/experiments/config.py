@@ -167,10 +167,20 @@ class GameEnvConfig:
     name: str = "apple"
     frame_size: int = 84
     frame_stack: int = 4
+    frame_padding: str = "same"
+    """What fills the students' frame stack at an episode's start: copies of the first frame
+    (``"same"``) or blank frames (``"zeros"``; the Apple game only: ale-py stacks Gopher's)."""
     game: dict[str, Any] = field(default_factory=dict)
     teacher_game: dict[str, Any] = field(default_factory=dict)
     """Game options that only the DQN teacher's training env takes, on top of ``game`` (e.g.
     DeepMind's lost-life-is-terminal for Atari training). Recording and evaluation use ``game``."""
+
+    def __post_init__(self) -> None:
+        _positive("env", self, "frame_size", "frame_stack")
+        if self.frame_padding not in ("same", "zeros"):
+            raise ValueError(
+                f"env.frame_padding must be 'same' or 'zeros', got {self.frame_padding!r}"
+            )
 
 
 @dataclass

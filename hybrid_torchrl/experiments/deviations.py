@@ -142,6 +142,13 @@ def _discrete(game: str) -> tuple[PaperSetting, ...]:
         ),
         PaperSetting("env.frame_size", f"Image size ({table})", 84),
         PaperSetting(
+            "env.frame_padding",
+            "Frame stack at an episode's start",
+            NOT_STATED,
+            source="copies of the first frame (torchrl's CatFrames default)",
+            source_value="same",
+        ),
+        PaperSetting(
             "dqn.obs_key",
             "DQN observation (section IV: the game screen)",
             "observation",

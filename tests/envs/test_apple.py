@@ -282,6 +282,28 @@ def test_make_apple_env_stacks_frames_and_sums_rewards():
         make_apple_env(1, frame_stack=0)
 
 
+def test_frame_padding_fills_an_episode_start_with_copies_or_blank_frames():
+    same = make_apple_env(2, frame_stack=4, frame_size=20, seed=0).reset()["observation"]
+    zeros = make_apple_env(2, frame_stack=4, frame_size=20, seed=0, frame_padding="zeros")
+    first = zeros.reset()["observation"]
+    # The newest frame is the game's; the older ones are copies of it, or blank.
+    assert torch.equal(first[:, -1], same[:, -1])
+    assert all(torch.equal(same[:, k], same[:, -1]) for k in range(3))
+    assert first[:, :3].eq(0).all() and first[:, -1].ne(0).any()
+    # Later steps are the same frames whichever the padding.
+    rollouts = [
+        make_apple_env(2, frame_stack=4, frame_size=20, seed=1, frame_padding=padding).rollout(
+            6, lambda td: td.set("action", torch.tensor([5, 7]))
+        )
+        for padding in ("same", "zeros")
+    ]
+    newest = [rollout["next", "observation"][:, :, -1] for rollout in rollouts]
+    assert torch.equal(newest[0], newest[1])
+    assert torch.equal(rollouts[0]["observation"][:, 5], rollouts[1]["observation"][:, 5])
+    with pytest.raises(ValueError, match=r"frame_padding must be one of .*got 'edge'"):
+        make_apple_env(1, frame_padding="edge")
+
+
 def test_env_rejects_bad_arguments():
     with pytest.raises(ValueError, match="obs_type"):
         AppleGameEnv((2,), obs_type="rgb")

@@ -95,6 +95,8 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
         ("gopher", "+env.teacher_game.nope=1", "env.teacher_game"),
         ("gopher", "dqn.cnn=resnet", "dqn.cnn"),
         ("gopher", "evaluation.student_actions=softmax", "evaluation.student_actions"),
+        ("apple", "env.frame_padding=edge", "env.frame_padding must be 'same' or 'zeros'"),
+        ("gopher", "env.frame_padding=zeros", "env.frame_padding must be 'same' for Gopher"),
     ],
 )
 def test_bad_override_fails_at_start_naming_the_key(tmp_path, capsys, env, override, message):

@@ -194,6 +194,10 @@ class AppleGameEnv(EnvBase):
         return out
 
 
+FRAME_PADDINGS = ("same", "zeros")
+"""How :func:`make_apple_env` fills a frame stack at an episode's start."""
+
+
 def make_apple_env(
     num_envs: int = 1,
     *,
@@ -204,6 +208,7 @@ def make_apple_env(
     device: torch.device | str = "cpu",
     seed: int | None = None,
     step_counter: bool = True,
+    frame_padding: str = "same",
 ) -> TransformedEnv:
     """A batch of Apple games with the paper's preprocessing, as a ``TransformedEnv``.
 
@@ -221,6 +226,10 @@ def make_apple_env(
         device: device of every tensor.
         seed: seed of the env's generator.
         step_counter: append a ``StepCounter`` transform.
+        frame_padding: what fills the stack's older frames at an episode's start: copies of
+            the first frame (``"same"``, torchrl's default) or blank frames (``"zeros"``). With
+            ``"same"`` the first steps look like a player standing still under an apple; with
+            ``"zeros"`` they look like a new episode (no real frame is blank: walls are drawn).
 
     Returns:
         The transformed env.
@@ -229,6 +238,8 @@ def make_apple_env(
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
     if not isinstance(frame_stack, int) or isinstance(frame_stack, bool) or frame_stack < 1:
         raise ValueError(f"frame_stack must be an int >= 1, got {frame_stack!r}")
+    if frame_padding not in FRAME_PADDINGS:
+        raise ValueError(f"frame_padding must be one of {FRAME_PADDINGS}, got {frame_padding!r}")
     base = AppleGameEnv(
         (num_envs,),
         obs_type=obs_type,
@@ -239,7 +250,8 @@ def make_apple_env(
     )
     env = TransformedEnv(base)
     if obs_type == "pixels" and frame_stack > 1:
-        env.append_transform(CatFrames(N=frame_stack, dim=-3, in_keys=["observation"]))
+        padding = {"padding": "constant", "padding_value": 0} if frame_padding == "zeros" else {}
+        env.append_transform(CatFrames(N=frame_stack, dim=-3, in_keys=["observation"], **padding))
     env.append_transform(RewardSum())
     if step_counter:
         env.append_transform(StepCounter())

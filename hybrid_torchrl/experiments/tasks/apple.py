@@ -30,12 +30,14 @@ def _make_env(
     frame_stack: int,
     frame_size: int,
     game: AppleGameConfig,
+    frame_padding: str = "same",
 ) -> EnvBase:
     return make_apple_env(
         num_envs,
         obs_type="pixels",
         frame_stack=frame_stack,
         frame_size=frame_size,
+        frame_padding=frame_padding,
         config=game,
         device=device,
         seed=seed,
@@ -56,7 +58,11 @@ def apple_task(config: Any) -> Task:
         raise ValueError(f"env.game or env.teacher_game: {error}") from error
     # Partials of module-level functions, not closures: multi-process collectors pickle them.
     make_env = partial(
-        _make_env, frame_stack=config.env.frame_stack, frame_size=config.env.frame_size, game=game
+        _make_env,
+        frame_stack=config.env.frame_stack,
+        frame_size=config.env.frame_size,
+        frame_padding=config.env.frame_padding,
+        game=game,
     )
     return Task(
         name="apple",

@@ -40,6 +40,11 @@ def gopher_task(config: Any) -> Task:
         raise ValueError(
             f"env.frame_size must be 84 for Gopher (ale-py's resize), got {config.env.frame_size}"
         )
+    if config.env.frame_padding != "same":
+        raise ValueError(
+            f"env.frame_padding must be 'same' for Gopher (ale-py stacks its frames), got "
+            f"{config.env.frame_padding!r}"
+        )
     options = {"frame_stack": config.env.frame_stack, **config.env.game}
     teacher_options = {**options, **config.env.teacher_game}
     for key, game_options in (("env.game", options), ("env.teacher_game", teacher_options)):

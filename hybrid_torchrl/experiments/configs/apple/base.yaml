@@ -4,6 +4,7 @@ env:
   name: apple
   frame_size: 84
   frame_stack: 4
+  frame_padding: same  # what fills the stack at an episode start: same (copies of the first frame) | zeros
   game: {}            # AppleGameConfig fields, e.g. {width: 9, height: 8, apple_lifetime: 30}
 seed: 0
 device: auto          # auto | cpu | cuda

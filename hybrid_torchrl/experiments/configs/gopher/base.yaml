@@ -4,6 +4,7 @@ env:
   name: gopher
   frame_size: 84          # ale-py resizes to 84x84 grayscale (fixed by the env)
   frame_stack: 4
+  frame_padding: same  # ale-py stacks the frames (zeros is the Apple game only)
   game:                   # make_gopher_env options
     noop_max: 30
     sticky_actions: 0.0

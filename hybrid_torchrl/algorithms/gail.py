@@ -1,20 +1,25 @@
-r"""GAIL and the paper's continuous hybrid (Fig. 4): a MixedGAILLoss discriminator and a PPO policy.
+r"""GAIL and the paper's continuous hybrid (Fig. 4): a MixedGAILLoss discriminator and a TRPO or
+PPO policy step.
 
 Each collected batch of the student policy is scored by the discriminator
 (:class:`~hybrid_torchrl.objectives.DiscriminatorReward`, applied to every batch): the
-reward PPO sees is :math:`-\log(1 - D(s, a)) = \mathrm{softplus}(f_w(s, a))` at
+reward the policy sees is :math:`-\log(1 - D(s, a)) = \mathrm{softplus}(f_w(s, a))` at
 ``("next", "reward")``, while the env's own reward stays at ``("next", "env_reward")`` and its
 episode sums (torchrl's :class:`~torchrl.envs.transforms.RewardSum`, inside the env, so before the
 discriminator overwrites anything) give ``train/score/*``. torchrl's
-:class:`~torchrl.objectives.value.GAE` and :class:`~torchrl.objectives.ClipPPOLoss` then update a
+:class:`~torchrl.objectives.value.GAE` and the policy step then update a
 :class:`~torchrl.modules.ProbabilisticActor` (tanh-squashed Gaussian) on that batch, and every
 ``g_step`` batches the discriminator takes ``d_step`` Adam steps of
 :class:`~hybrid_torchrl.objectives.MixedGAILLoss` on (policy pairs of the latest batch, rl_expert
 pairs, human pairs sampled from the datasets' replay buffers): ``alpha = 0`` is plain GAIL on human
 data, ``alpha = 0.5`` the paper's TORCS hybrid, ``alpha = 1`` GAIL on the RL expert.
 
-The authors used OpenAI Baselines' GAIL, whose policy step is TRPO; this trainer uses torchrl's
-PPO instead (the paper's Algorithm 2 leaves the policy step open). The expert datasets must hold
+The policy step is ``config.policy_update``: ``"trpo"``, the paper's (Algorithm 3, step 6: "take a
+policy step ... using the TRPO rule"; the authors ran OpenAI Baselines' TRPO-GAIL), through
+:class:`~hybrid_torchrl.objectives.TRPOLoss` (one natural-gradient step per batch, then
+``vf_iters`` Adam epochs of the value function), or ``"ppo"``, torchrl's
+:class:`~torchrl.objectives.ClipPPOLoss` (``ppo_epochs`` Adam epochs of minibatches). The expert
+datasets must hold
 ``"observation"`` and ``"action"`` in the trainer's env's spaces (actions in ``[-1, 1]^d``):
 record them through the same env factory, e.g. with
 :func:`~hybrid_torchrl.data.record_episodes`.
@@ -55,7 +60,7 @@ from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import DatasetView, ExpertDataset
 from hybrid_torchrl.modules import make_discriminator, make_gail_policy, make_gail_value
-from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss
+from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss, TRPOLoss
 from hybrid_torchrl.objectives.common import check_alpha
 from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook, ScoreHook
 
@@ -67,6 +72,17 @@ _PAIR_KEYS = (_OBS_KEY, _ACTION_KEY)
 _ENV_REWARD_KEY = ("next", "env_reward")
 # ClipPPOLoss outputs that are not losses but tell whether the policy steps stay small.
 _PPO_DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
+# TRPOLoss.policy_step's diagnostics that the trainer logs.
+_TRPO_DIAGNOSTICS = (
+    "kl",
+    "surrogate_improvement",
+    "expected_improvement",
+    "step_fraction",
+    "line_search_steps",
+    "accepted",
+    "grad_norm",
+)
+POLICY_UPDATES = ("trpo", "ppo")
 POLICY_FILE = "policy.pt"
 RUN_FILE = "imitation.json"
 _HUMAN_SOURCES = ("human", "human_proxy")
@@ -84,14 +100,17 @@ class GAILConfig:
     coefficient 0, discriminator entropy coefficient 1e-3, adversary hidden size 100 (two
     layers), policy hidden 100x100 (tanh), ``gamma`` 0.995, GAE ``lambda`` 0.97,
     ``frames_per_batch`` 1024 (``timesteps_per_batch``), discriminator Adam step 3e-4
-    (``d_stepsize``), 5e6 timesteps. Baselines' policy step is TRPO; the PPO values (10 epochs,
-    minibatch 64, Adam 3e-4, clip 0.2, value coefficient 1, standardised advantages) are
-    Baselines' ``ppo1`` MuJoCo defaults.
+    (``d_stepsize``), 5e6 timesteps. Baselines' policy step is TRPO, as the paper's Algorithm 3
+    says; its values (the ``trpo_mpi.learn`` call of ``baselines/gail/run_mujoco.py``) are the
+    TRPO fields' defaults. ``policy_update`` still defaults to ``"ppo"``, whose values (10
+    epochs, minibatch 64, Adam 3e-4, clip 0.2, value coefficient 1, standardised advantages) are
+    Baselines' ``ppo1`` MuJoCo defaults; the TORCS ``paper`` profile sets ``"trpo"``.
     """
 
     total_frames: int = 5_000_000
     frames_per_batch: int = 1024
-    """Frames per collected batch (over all envs): one policy step of PPO epochs on it."""
+    """Frames per collected batch (over all envs): one policy step (TRPO's step, or PPO's
+    epochs) on it."""
     num_envs: int = 1
     g_step: int = 3
     """Policy steps (collected batches) per discriminator step."""
@@ -115,6 +134,34 @@ class GAILConfig:
     """Clip the policy's and value's gradient norm (off in Baselines)."""
     init_log_std: float = 0.0
     """Initial log standard deviation of the (pre-tanh) Gaussian; Baselines starts at 0."""
+    policy_update: str = "ppo"
+    """The policy step: ``"trpo"`` (the paper's Algorithm 3, step 6; Baselines' TRPO-GAIL) or
+    ``"ppo"`` (torchrl's ClipPPOLoss with the PPO fields above)."""
+    max_kl: float = 0.01
+    """TRPO: the trust region's radius in mean KL; ``max_kl=0.01`` in Baselines'
+    ``gail/run_mujoco.py`` (its ``--max_kl`` default too)."""
+    cg_iters: int = 10
+    """TRPO: conjugate-gradient iterations; ``cg_iters=10`` in ``gail/run_mujoco.py``."""
+    cg_damping: float = 0.1
+    """TRPO: damping added to the Fisher matrix; ``cg_damping=0.1`` in ``gail/run_mujoco.py``
+    (``trpo_mpi.learn``'s own default is 1e-2)."""
+    line_search_steps: int = 10
+    """TRPO: backtracking steps (each halves the step); 10 in ``gail/trpo_mpi.py``."""
+    kl_tolerance: float = 1.5
+    """TRPO: a line-search step is kept when its mean KL is at most ``kl_tolerance * max_kl``;
+    ``gail/trpo_mpi.py`` rejects ``kl > max_kl * 1.5``. 1 keeps the trust region exact."""
+    fisher_subsample: int = 5
+    """TRPO: the Fisher-vector products use every n-th sample of the batch; ``gail/trpo_mpi.py``
+    uses ``arr[::5]``."""
+    vf_iters: int = 5
+    """TRPO: epochs of the value function's Adam steps per batch; ``vf_iters=5`` in
+    ``gail/run_mujoco.py``."""
+    vf_lr: float = 1e-3
+    """TRPO: the value function's Adam step size; ``vf_stepsize=1e-3`` in ``gail/run_mujoco.py``
+    (``trpo_mpi.learn``'s own default is 3e-4)."""
+    vf_minibatch_size: int = 128
+    """TRPO: the value function's minibatch; ``gail/trpo_mpi.py`` uses 128 and drops the last,
+    partial one."""
     checkpoint_every: int = 50_000
     """Frames between checkpoints (one is also written at the end)."""
 
@@ -129,15 +176,24 @@ class GAILConfig:
             "ppo_epochs",
             "minibatch_size",
             "checkpoint_every",
+            "cg_iters",
+            "line_search_steps",
+            "fisher_subsample",
+            "vf_iters",
+            "vf_minibatch_size",
         )
         for name in positive:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"gail.{name} must be a positive int, got {value!r}")
-        for name in ("d_lr", "policy_lr", "clip_epsilon"):
+        if self.policy_update not in POLICY_UPDATES:
+            raise ValueError(
+                f"gail.policy_update must be one of {POLICY_UPDATES}, got {self.policy_update!r}"
+            )
+        for name in ("d_lr", "policy_lr", "clip_epsilon", "max_kl", "kl_tolerance", "vf_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"gail.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("d_entropy_coef", "policy_entropy_coef", "critic_coef"):
+        for name in ("d_entropy_coef", "policy_entropy_coef", "critic_coef", "cg_damping"):
             if getattr(self, name) < 0:
                 raise ValueError(f"gail.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("gamma", "gae_lambda"):
@@ -158,6 +214,18 @@ class GAILConfig:
                 f"gail.d_step ({self.d_step}) must be <= gail.frames_per_batch "
                 f"({self.frames_per_batch}): each discriminator minibatch needs a policy pair"
             )
+        if self.policy_update == "trpo":
+            if self.vf_minibatch_size > self.frames_per_batch:
+                raise ValueError(
+                    f"gail.vf_minibatch_size ({self.vf_minibatch_size}) must be <= "
+                    f"gail.frames_per_batch ({self.frames_per_batch})"
+                )
+            if self.policy_entropy_coef > 0:
+                raise ValueError(
+                    f"gail.policy_entropy_coef must be 0 with policy_update 'trpo', got "
+                    f"{self.policy_entropy_coef}: the tanh-Gaussian policy has no analytic "
+                    "entropy for TRPO's surrogate (Baselines' GAIL uses 0)"
+                )
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"gail.max_grad_norm must be > 0 or None, got {self.max_grad_norm}")
         sizes = list(self.policy_hidden)
@@ -220,14 +288,19 @@ def train_gail(
 
     Resumes from ``out_dir/checkpoint.pt`` when present (policy, value, discriminator, both
     optimisers, frame and batch counts); a larger ``total_frames`` extends a finished run. The
-    ``alpha`` and the sources of a resumed run must be those it started with. A checkpoint is
+    ``alpha``, the sources and the ``policy_update`` of a resumed run must be those it started
+    with. A checkpoint is
     written every ``config.checkpoint_every`` frames and at the end.
 
     Logs, with the frame count as step: ``train/score/*`` (the env's reward, never the
-    discriminator's), ``train/disc_reward`` (mean reward PPO saw), ``train/loss_objective``,
-    ``train/loss_critic`` (and ``train/loss_entropy``), ``train/kl_approx``,
-    ``train/clip_fraction`` and ``train/entropy`` (when ClipPPOLoss reports them) per batch,
-    ``disc/*`` (through :class:`~hybrid_torchrl.trainers.hooks.DiscriminatorAccuracyHook`:
+    discriminator's), ``train/disc_reward`` (mean reward the policy saw) and
+    ``train/loss_critic`` per batch; with PPO ``train/loss_objective`` (and
+    ``train/loss_entropy``), ``train/kl_approx``, ``train/clip_fraction`` and ``train/entropy``
+    (when ClipPPOLoss reports them); with TRPO the policy step's ``train/kl`` (exact mean KL from
+    the policy before the step), ``train/surrogate_improvement``,
+    ``train/expected_improvement``, ``train/step_fraction``, ``train/line_search_steps``,
+    ``train/accepted`` and ``train/grad_norm`` (see
+    :meth:`~hybrid_torchrl.objectives.TRPOLoss.policy_step`); ``disc/*`` (through :class:`~hybrid_torchrl.trainers.hooks.DiscriminatorAccuracyHook`:
     accuracies per source, mean D per source, entropy, loss) per discriminator step and
     ``train/fps`` at the end.
 
@@ -250,12 +323,13 @@ def train_gail(
             ``ray`` ``make_env`` must be picklable and ``config.num_envs`` a multiple of the
             number of workers).
         on_batch: called as ``on_batch(batch, discriminator)`` with every collected batch just
-            before PPO trains on it (discriminator reward at ``("next", "reward")``, env reward at
+            before the policy step trains on it (discriminator reward at ``("next", "reward")``, env reward at
             ``("next", "env_reward")``, advantages written) and the discriminator that scored it.
 
     Raises:
         ValueError: a needed data source is missing, a dataset's source or shapes do not fit, the
-            env's specs do not fit, or a resumed run had another alpha or other sources.
+            env's specs do not fit, or a resumed run had another alpha, other sources or another
+            policy update.
     """
     alpha = check_alpha(alpha)
     if alpha > 0 and rl_expert is None:
@@ -325,6 +399,14 @@ class _GAILLoop(TrainingLoop):
                 f"sources {dict(state['sources'])}; this call has alpha={self.alpha} and sources "
                 f"{self.sources}. Use another out_dir (the existing checkpoint is left untouched)."
             )
+        # Checkpoints written before the choice existed are PPO runs.
+        update = state.get("policy_update", "ppo")
+        if update != self.config.policy_update:
+            raise ValueError(
+                f"{self.checkpoint_file} belongs to a run with policy_update={update!r}; this "
+                f"call has policy_update={self.config.policy_update!r}. Use another out_dir (the "
+                "existing checkpoint is left untouched)."
+            )
 
     def build(self) -> None:
         config, device = self.config, self.device
@@ -355,25 +437,42 @@ class _GAILLoop(TrainingLoop):
         self.discriminator = self.discriminator.to(device)
 
         # losses, optimisers
-        ppo_kwargs: dict[str, Any] = {"entropy_bonus": config.policy_entropy_coef > 0}
-        if config.policy_entropy_coef > 0:
-            ppo_kwargs["entropy_coeff"] = config.policy_entropy_coef
-        self.ppo_loss = ClipPPOLoss(
-            self.policy,
-            value,
-            clip_epsilon=config.clip_epsilon,
-            critic_coeff=config.critic_coef,
-            loss_critic_type="l2",
-            normalize_advantage=config.normalize_advantage,
-            **ppo_kwargs,
-        )
+        if config.policy_update == "trpo":
+            self.trpo_loss = TRPOLoss(
+                self.policy,
+                value,
+                max_kl=config.max_kl,
+                cg_iters=config.cg_iters,
+                cg_damping=config.cg_damping,
+                line_search_steps=config.line_search_steps,
+                kl_tolerance=config.kl_tolerance,
+                normalize_advantage=config.normalize_advantage,
+                fisher_subsample=config.fisher_subsample,
+            )
+            # The policy moves by TRPO's step; Adam trains the value function only.
+            self.critic_optimizer = torch.optim.Adam(value.parameters(), lr=config.vf_lr)
+        else:
+            ppo_kwargs: dict[str, Any] = {"entropy_bonus": config.policy_entropy_coef > 0}
+            if config.policy_entropy_coef > 0:
+                ppo_kwargs["entropy_coeff"] = config.policy_entropy_coef
+            self.ppo_loss = ClipPPOLoss(
+                self.policy,
+                value,
+                clip_epsilon=config.clip_epsilon,
+                critic_coeff=config.critic_coef,
+                loss_critic_type="l2",
+                normalize_advantage=config.normalize_advantage,
+                **ppo_kwargs,
+            )
+            self.policy_optimizer = torch.optim.Adam(
+                self.ppo_loss.parameters(), lr=config.policy_lr
+            )
         self.advantage = GAE(
             gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
         )
         self.disc_loss = MixedGAILLoss(
             self.discriminator, alpha=self.alpha, entropy_coef=config.d_entropy_coef
         )
-        self.policy_optimizer = torch.optim.Adam(self.ppo_loss.parameters(), lr=config.policy_lr)
         self.disc_optimizer = torch.optim.Adam(self.disc_loss.parameters(), lr=config.d_lr)
         self.reward = DiscriminatorReward(self.discriminator)
         self.score_hook = ScoreHook()
@@ -392,27 +491,32 @@ class _GAILLoop(TrainingLoop):
         )
 
     def checkpoint_components(self) -> dict[str, Stateful]:
-        return {
-            "ppo_loss": self.ppo_loss,
-            "disc_loss": self.disc_loss,
-            "policy_optimizer": self.policy_optimizer,
-            "disc_optimizer": self.disc_optimizer,
-        }
+        if self.config.policy_update == "trpo":
+            policy = {"trpo_loss": self.trpo_loss, "critic_optimizer": self.critic_optimizer}
+        else:
+            policy = {"ppo_loss": self.ppo_loss, "policy_optimizer": self.policy_optimizer}
+        return {**policy, "disc_loss": self.disc_loss, "disc_optimizer": self.disc_optimizer}
 
     def state_dict(self) -> dict[str, Any]:
         # Which run this is, for check_checkpoint; nothing loads it back.
-        return {**super().state_dict(), "alpha": self.alpha, "sources": self.sources}
+        return {
+            **super().state_dict(),
+            "alpha": self.alpha,
+            "sources": self.sources,
+            "policy_update": self.config.policy_update,
+        }
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
         collector = self.training_collector(
             self.policy, remaining_frames, frames_per_batch=config.frames_per_batch
         )
-        # the PPO minibatches of one collected batch
+        # the PPO minibatches of one collected batch (TRPO: the value function's, whole ones only)
+        trpo = config.policy_update == "trpo"
         self.ppo_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.frames_per_batch, device=self.device),
-            sampler=SamplerWithoutReplacement(),
-            batch_size=config.minibatch_size,
+            sampler=SamplerWithoutReplacement(drop_last=trpo),
+            batch_size=config.vf_minibatch_size if trpo else config.minibatch_size,
         )
         return collector
 
@@ -435,6 +539,36 @@ class _GAILLoop(TrainingLoop):
         return values
 
     def train_policy(self, data: TensorDictBase) -> dict[str, float]:
+        """The policy step on the discriminator-rewarded batch (TRPO or PPO)."""
+        if self.config.policy_update == "trpo":
+            return self.train_policy_trpo(data)
+        return self.train_policy_ppo(data)
+
+    def train_policy_trpo(self, data: TensorDictBase) -> dict[str, float]:
+        """One TRPO step of the policy, then ``vf_iters`` epochs of Adam on the value function
+        over whole minibatches (Baselines' order); the step's diagnostics and the mean critic
+        loss."""
+        config = self.config
+        info = self.trpo_loss.policy_step(data)
+        values = {f"train/{k}": info[k].float().item() for k in _TRPO_DIAGNOSTICS}
+        self.ppo_buffer.extend(data)
+        minibatches = config.frames_per_batch // config.vf_minibatch_size
+        total = 0.0
+        for _ in range(config.vf_iters):
+            for _ in range(minibatches):
+                loss = self.trpo_loss(self.ppo_buffer.sample())["loss_critic"]
+                self.critic_optimizer.zero_grad()
+                loss.backward()
+                if config.max_grad_norm is not None:
+                    torch.nn.utils.clip_grad_norm_(
+                        self.trpo_loss.critic_network.parameters(), config.max_grad_norm
+                    )
+                self.critic_optimizer.step()
+                total += loss.detach().item()
+        values["train/loss_critic"] = total / (config.vf_iters * minibatches)
+        return values
+
+    def train_policy_ppo(self, data: TensorDictBase) -> dict[str, float]:
         """PPO epochs on the discriminator-rewarded batch; the mean of each loss term."""
         config = self.config
         self.ppo_buffer.extend(data)

@@ -192,6 +192,11 @@ def test_defaults_are_baselines_gail() -> None:
     assert config.adversary_hidden == 100
     assert config.policy_hidden == [100, 100]
     assert (config.gamma, config.gae_lambda) == (0.995, 0.97)
+    # TRPO: the trpo_mpi.learn call of Baselines' gail/run_mujoco.py, and gail/trpo_mpi.py.
+    assert (config.max_kl, config.cg_iters, config.cg_damping) == (0.01, 10, 0.1)
+    assert (config.vf_iters, config.vf_lr, config.vf_minibatch_size) == (5, 1e-3, 128)
+    assert (config.line_search_steps, config.kl_tolerance, config.fisher_subsample) == (10, 1.5, 5)
+    assert config.policy_update == "ppo"
 
 
 @pytest.mark.parametrize(
@@ -204,6 +209,11 @@ def test_defaults_are_baselines_gail() -> None:
         ({"g_step": 0}, "g_step"),
         ({"policy_hidden": [0]}, "policy_hidden"),
         ({"d_entropy_coef": -1.0}, "d_entropy_coef"),
+        ({"policy_update": "sac"}, r"policy_update must be one of \('trpo', 'ppo'\), got 'sac'"),
+        ({"max_kl": 0.0}, r"max_kl must be > 0, got 0\.0"),
+        ({"cg_iters": 0}, r"cg_iters must be a positive int, got 0"),
+        ({"policy_update": "trpo", "vf_minibatch_size": 256}, "vf_minibatch_size"),
+        ({"policy_update": "trpo", "policy_entropy_coef": 0.01}, "policy_entropy_coef"),
     ],
 )
 def test_config_rejects_bad_values(overrides, message) -> None:
@@ -418,10 +428,27 @@ def test_multiprocess_backend_trains(experts, tmp_path: Path) -> None:
     assert (tmp_path / "policy.pt").is_file()
 
 
-def test_interrupted_run_resumes_and_refuses_another_alpha(experts, tmp_path: Path) -> None:
-    config = small_config(total_frames=512)
+@pytest.mark.parametrize("policy_update", ["ppo", "trpo"])
+def test_interrupted_run_resumes_and_refuses_another_alpha(
+    experts, tmp_path: Path, monkeypatch, policy_update: str
+) -> None:
+    # TRPO: keep the trust region exact (Baselines tolerates 1.5 max_kl), whole 64-pair minibatches.
+    config = small_config(
+        total_frames=512, policy_update=policy_update, kl_tolerance=1.0, vf_minibatch_size=64
+    )
     kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
     seen: list[int] = []
+    initial: dict[str, torch.Tensor] = {}
+    real_policy = gail_module.make_gail_policy
+
+    def policy_spy(*args, **kwargs):
+        policy = real_policy(*args, **kwargs)
+        if not initial:
+            initial.update({k: v.detach().clone() for k, v in policy.state_dict().items()})
+        return policy
+
+    monkeypatch.setattr(gail_module, "make_gail_policy", policy_spy)
+    first_logger = RecordingLogger()
 
     def stop_at_third(batch: TensorDictBase, discriminator: TensorDictModule) -> None:
         seen.append(batch.numel())
@@ -429,13 +456,32 @@ def test_interrupted_run_resumes_and_refuses_another_alpha(experts, tmp_path: Pa
             raise Interrupt
 
     with pytest.raises(Interrupt):
-        train_gail(make_pendulum, config, tmp_path, alpha=0.5, on_batch=stop_at_third, **kwargs)
+        train_gail(
+            make_pendulum,
+            config,
+            tmp_path,
+            alpha=0.5,
+            on_batch=stop_at_third,
+            logger=first_logger,
+            **kwargs,
+        )
     state = load_checkpoint(tmp_path / "checkpoint.pt")
     assert (state["frames"], state["batches"]) == (256, 2)
+    assert state["policy_update"] == policy_update
+    assert ("trpo_loss" in state) == (policy_update == "trpo")
 
     before = (tmp_path / "checkpoint.pt").read_bytes()
     with pytest.raises(ValueError, match="alpha=0.5"):
         train_gail(make_pendulum, config, tmp_path, alpha=0.8, **kwargs)
+    other = "ppo" if policy_update == "trpo" else "trpo"
+    with pytest.raises(ValueError, match=f"policy_update={policy_update!r}"):
+        train_gail(
+            make_pendulum,
+            small_config(total_frames=512, policy_update=other, vf_minibatch_size=64),
+            tmp_path,
+            alpha=0.5,
+            **kwargs,
+        )
     assert (tmp_path / "checkpoint.pt").read_bytes() == before
 
     resumed: list[int] = []
@@ -452,6 +498,22 @@ def test_interrupted_run_resumes_and_refuses_another_alpha(experts, tmp_path: Pa
     assert sum(resumed) == 512 - 256
     assert min(step for _, _, step in logger.rows) > 256
     assert load_checkpoint(tmp_path / "checkpoint.pt")["frames"] == 512
+    # The policy moved away from its initial weights.
+    trained = policy.state_dict()
+    assert any(not torch.equal(trained[k], initial[k]) for k in initial)
+    names = first_logger.names() | logger.names()
+    assert "train/loss_critic" in names
+    if policy_update == "trpo":
+        assert "train/loss_objective" not in names and "train/kl_approx" not in names
+        kls = [v for _, v in first_logger.values("train/kl") + logger.values("train/kl")]
+        accepted = [v for _, v in first_logger.values("train/accepted")]
+        accepted += [v for _, v in logger.values("train/accepted")]
+        assert len(kls) == len(accepted) == 4  # one step per batch, 2 before and 2 after
+        assert all(kl <= config.max_kl for kl in kls), kls
+        assert all(a in (0.0, 1.0) for a in accepted) and sum(accepted) >= 1
+        assert all((kl > 0) == (a == 1.0) for kl, a in zip(kls, accepted, strict=True))
+    else:
+        assert {"train/loss_objective", "train/kl_approx"} <= names
 
     env = make_pendulum(1, 0)
     loaded = load_gail(env, tmp_path)

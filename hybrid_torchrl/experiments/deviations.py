@@ -337,8 +337,11 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "GAIL and hybrid hyperparameters (Table IV)",
             NOT_STATED,
             source="Table IV is empty in our copy of the paper: OpenAI Baselines' GAIL "
-            "defaults, with PPO as the policy step",
+            "defaults (its TRPO values for the TRPO step, its ppo1 values for PPO)",
             fixed=lambda config: "Baselines' defaults",
+        ),
+        PaperSetting(
+            "gail.policy_update", "GAIL policy step (Algorithm 3, step 6: the TRPO rule)", "trpo"
         ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(

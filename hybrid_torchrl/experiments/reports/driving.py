@@ -120,6 +120,10 @@ class DrivingReport:
     def settings(self, run: Run) -> list[str]:
         config, human_label = run.config, run.layout.human_label
         env, ddpg, gail = config.env, config.ddpg, config.gail
+        if gail.policy_update == "trpo":
+            policy_step = f"max KL {gail.max_kl}, value lr {gail.vf_lr}"
+        else:
+            policy_step = f"policy lr {gail.policy_lr}"
         return [
             f"- env: `{env.track}`, car `{env.car}`, {env.obstacles} parked car(s) "
             f"{env.obstacle_spacing:g} m apart, {env.max_episode_seconds:g} s training episodes, "
@@ -132,11 +136,11 @@ class DrivingReport:
             f"{ddpg.rollout_steps} rollout steps and {ddpg.train_steps} train steps, batch "
             f"{ddpg.batch_size}, replay {ddpg.buffer_size}, gamma {ddpg.gamma}, tau {ddpg.tau}, "
             f"{ddpg.noise} noise sigma {ddpg.noise_sigma}",
-            f"- GAIL and hybrid (MixedGAILLoss discriminator, ClipPPOLoss policy on the "
-            f"discriminator reward): alpha 0 and {config.hybrid_alpha}, {gail.total_frames} "
-            f"frames each, batch {gail.frames_per_batch}, g_step {gail.g_step}, d_step "
-            f"{gail.d_step}, policy lr {gail.policy_lr}, discriminator lr {gail.d_lr}, gamma "
-            f"{gail.gamma}",
+            f"- GAIL and hybrid (MixedGAILLoss discriminator, {gail.policy_update.upper()} "
+            f"policy step on the discriminator reward): alpha 0 and {config.hybrid_alpha}, "
+            f"{gail.total_frames} frames each, batch {gail.frames_per_batch}, g_step "
+            f"{gail.g_step}, d_step {gail.d_step}, {policy_step}, discriminator lr {gail.d_lr}, "
+            f"gamma {gail.gamma}",
         ]
 
     def charts(self, run: Run, rows: list[dict[str, Any]], human: ExpertDataset) -> list[str]:

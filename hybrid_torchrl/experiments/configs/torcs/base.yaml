@@ -56,9 +56,21 @@ gail:                   # Table IV is empty in our copy of the paper: OpenAI Bas
   policy_hidden: [100, 100]
   gamma: 0.995
   gae_lambda: 0.97
+  policy_update: ppo    # trpo: the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
+  # PPO (Baselines' ppo1 MuJoCo values)
   ppo_epochs: 10
   minibatch_size: 64
   policy_lr: 3.0e-4
+  # TRPO (Baselines' gail/run_mujoco.py and gail/trpo_mpi.py)
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: 0.1
+  line_search_steps: 10
+  kl_tolerance: 1.5     # a line-search step may reach 1.5 max_kl, as in trpo_mpi
+  fisher_subsample: 5   # Fisher-vector products on every 5th step of the batch
+  vf_iters: 5
+  vf_lr: 1.0e-3
+  vf_minibatch_size: 128
   checkpoint_every: 50000
 hybrid_alpha: 0.5       # the paper's alpha for TORCS; GAIL is alpha = 0
 evaluation:

@@ -49,3 +49,4 @@ paper_departures:
   ddpg.batch_size: "with the 128x128 networks"
   data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
+  gail.policy_update: "cpu budget: PPO as the tested default; TRPO (the paper's step) is not yet compared with it at this size"

@@ -6,3 +6,5 @@ defaults:
   - base
   - _self_
 compute_note: "paper scale: about 2e7 TORCS steps (DDPG 1e7, GAIL and hybrid 5e6 each); days of wall time on a few CPU cores, a GPU does not shorten it much (small networks, the simulator is the bottleneck)"
+gail:
+  policy_update: trpo   # Algorithm 3, step 6: a TRPO step (the authors ran Baselines' TRPO-GAIL)

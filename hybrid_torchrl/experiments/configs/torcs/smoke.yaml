@@ -38,3 +38,4 @@ paper_departures:
   ddpg.batch_size: "smoke: toy size, for tests only"
   env.max_episode_seconds: "smoke: toy size, for tests only"
   data.human_episodes: "smoke: toy size, for tests only"
+  gail.policy_update: "smoke: PPO, as the cpu profile"

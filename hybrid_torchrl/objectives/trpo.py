@@ -388,13 +388,14 @@ class TRPOLoss(LossModule):
         surrogate_before = surrogate(dist)
         grads = _flat(torch.autograd.grad(surrogate_before, params, allow_unused=True), params)
         surrogate_before = surrogate_before.detach()
+        device = grads.device
         out = {
-            "accepted": torch.zeros((), dtype=torch.bool),
-            "kl": torch.zeros(()),
-            "surrogate_improvement": torch.zeros(()),
-            "expected_improvement": torch.zeros(()),
-            "step_fraction": torch.zeros(()),
-            "line_search_steps": torch.zeros((), dtype=torch.long),
+            "accepted": torch.zeros((), dtype=torch.bool, device=device),
+            "kl": torch.zeros((), device=device),
+            "surrogate_improvement": torch.zeros((), device=device),
+            "expected_improvement": torch.zeros((), device=device),
+            "step_fraction": torch.zeros((), device=device),
+            "line_search_steps": torch.zeros((), dtype=torch.long, device=device),
             "grad_norm": grads.norm().detach(),
         }
         if old_entropy is not None:
@@ -429,26 +430,28 @@ class TRPOLoss(LossModule):
         originals = [p.detach().clone() for p in params]
         start = torch.cat([p.reshape(-1) for p in originals])
         fraction = 1.0
-        for trial in range(1, self.line_search_steps + 1):
-            _assign(params, start + fraction * full_step)
-            with torch.no_grad():
-                dist = self._dist(observations)
-                improvement = surrogate(dist) - surrogate_before
-                kl = mean_kl(old_dist, dist)
-            out["line_search_steps"] = torch.tensor(trial)
-            finite = torch.isfinite(improvement) and torch.isfinite(kl)
-            if finite and kl <= self.kl_tolerance * self.max_kl and improvement > 0:
-                out.update(
-                    accepted=torch.ones((), dtype=torch.bool),
-                    kl=kl,
-                    surrogate_improvement=improvement,
-                    step_fraction=torch.tensor(fraction),
-                )
-                return TensorDict(out, batch_size=[])
-            fraction *= self.backtrack_ratio
-        with torch.no_grad():
-            for param, original in zip(params, originals, strict=True):
-                param.copy_(original)
+        try:
+            for trial in range(1, self.line_search_steps + 1):
+                _assign(params, start + fraction * full_step)
+                with torch.no_grad():
+                    dist = self._dist(observations)
+                    improvement = surrogate(dist) - surrogate_before
+                    kl = mean_kl(old_dist, dist)
+                out["line_search_steps"] = torch.tensor(trial, device=device)
+                finite = torch.isfinite(improvement) and torch.isfinite(kl)
+                if finite and kl <= self.kl_tolerance * self.max_kl and improvement > 0:
+                    out.update(
+                        accepted=torch.ones((), dtype=torch.bool, device=device),
+                        kl=kl,
+                        surrogate_improvement=improvement,
+                        step_fraction=torch.tensor(fraction, device=device),
+                    )
+                    return TensorDict(out, batch_size=[])
+                fraction *= self.backtrack_ratio
+        except BaseException:
+            _restore(params, originals)
+            raise
+        _restore(params, originals)
         return TensorDict(out, batch_size=[])
 
 
@@ -471,6 +474,13 @@ def _flat(grads: Sequence[torch.Tensor | None], params: Sequence[torch.Tensor]) 
             for g, p in zip(grads, params, strict=True)
         ]
     )
+
+
+def _restore(params: Sequence[torch.Tensor], originals: Sequence[torch.Tensor]) -> None:
+    """Copies the saved tensors back: the parameters are their old selves bit for bit."""
+    with torch.no_grad():
+        for param, original in zip(params, originals, strict=True):
+            param.copy_(original)
 
 
 def _assign(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:

@@ -59,7 +59,12 @@ from hybrid_torchrl.algorithms.common import (
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import DatasetView, ExpertDataset
-from hybrid_torchrl.modules import make_discriminator, make_gail_policy, make_gail_value
+from hybrid_torchrl.modules import (
+    TanhNormalSampler,
+    make_discriminator,
+    make_gail_policy,
+    make_gail_value,
+)
 from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss, TRPOLoss
 from hybrid_torchrl.objectives.common import check_alpha
 from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook, ScoreHook
@@ -508,8 +513,11 @@ class _GAILLoop(TrainingLoop):
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
+        # The same draws as the actor's TanhNormal, without building a distribution per step.
         collector = self.training_collector(
-            self.policy, remaining_frames, frames_per_batch=config.frames_per_batch
+            TanhNormalSampler(self.policy),
+            remaining_frames,
+            frames_per_batch=config.frames_per_batch,
         )
         # the PPO minibatches of one collected batch (TRPO: the value function's, whole ones only)
         trpo = config.policy_update == "trpo"

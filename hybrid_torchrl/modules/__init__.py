@@ -28,6 +28,7 @@ from hybrid_torchrl.modules.policies import (
     sampling_student,
     student_policy,
 )
+from hybrid_torchrl.modules.sampler import TanhNormalSampler
 
 __all__ = [
     "CNN_LAYOUTS",
@@ -37,6 +38,7 @@ __all__ = [
     "Discriminator",
     "NatureCNN",
     "Policy",
+    "TanhNormalSampler",
     "UniformRandomPolicy",
     "deterministic_policy",
     "greedy_student",

@@ -7,10 +7,12 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Categorical
-from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.modules import EGreedyModule, ProbabilisticActor, QValueActor, TanhNormal
 
 from hybrid_torchrl.modules import (
     STUDENT_ACTIONS,
+    TanhNormalSampler,
     deterministic_policy,
     make_gail_policy,
     sampling_policy,
@@ -115,3 +117,66 @@ def test_probabilistic_actor_deterministic_is_tanh_loc_and_random_samples():
     # scale 1: the pre-tanh noise is a standard normal, so the samples spread around tanh(loc).
     pre_tanh = torch.atanh(first["action"].clamp(-1 + 1e-6, 1 - 1e-6)) - first["loc"]
     assert 0.9 < float(pre_tanh.std()) < 1.1
+
+
+@pytest.mark.parametrize("batch", [[], [7]])
+def test_tanh_normal_sampler_draws_what_the_actor_draws(batch):
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=1.5)
+    sampler = TanhNormalSampler(actor)
+    assert sampler.out_keys == list(actor.out_keys)
+    theirs = actor.state_dict()
+    ours = sampler.state_dict()
+    assert list(ours) == [f"actor.{k}" for k in theirs]
+    assert all(
+        ours[f"actor.{k}"] is v or torch.equal(ours[f"actor.{k}"], v) for k, v in theirs.items()
+    )
+    # large pre-tanh values: the safe tanh's clamp and the stable log-Jacobian matter
+    td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
+    with set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(3)
+        slow = actor(td.clone())
+        state = torch.get_rng_state()
+        torch.manual_seed(3)
+        fast = sampler(td.clone())
+        assert torch.equal(torch.get_rng_state(), state)  # the same draws, no more
+    for key in actor.out_keys:
+        assert torch.equal(fast[key], slow[key]), key
+    assert not fast["action_log_prob"].requires_grad
+    # the log-probability by hand: Gaussian density of atanh(a) minus log(1 - a^2)
+    u = torch.atanh(fast["action"].double())
+    gauss = torch.distributions.Normal(fast["loc"].double(), fast["scale"].double())
+    by_hand = (gauss.log_prob(u) - torch.log1p(-(fast["action"].double() ** 2))).sum(-1)
+    inside = fast["action"].abs().amax(-1) < 0.999
+    assert inside.any()
+    torch.testing.assert_close(
+        fast["action_log_prob"].double()[inside], by_hand[inside], rtol=1e-4, atol=1e-4
+    )
+
+
+def test_tanh_normal_sampler_leaves_other_exploration_types_to_the_actor():
+    env = continuous_env()
+    actor = make_gail_policy(env, [8])
+    sampler = TanhNormalSampler(actor)
+    td = TensorDict({"observation": torch.randn(4, 3)}, [4])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = sampler(td.clone())
+    torch.testing.assert_close(out["action"], torch.tanh(out["loc"]))
+    # no exploration type set: the actor's default (deterministic) as the actor itself
+    torch.testing.assert_close(sampler(td.clone())["action"], actor(td.clone())["action"])
+
+
+def test_tanh_normal_sampler_refuses_other_actors():
+    env = continuous_env()
+    actor = make_gail_policy(env, [8])
+    actor.module[-1].distribution_kwargs = {"low": -2.0, "high": 1.0}
+    with pytest.raises(ValueError, match="low=-2.0"):
+        TanhNormalSampler(actor)
+    normal = ProbabilisticActor(
+        actor.module[0], in_keys=["loc", "scale"], distribution_class=TanhNormal
+    )
+    with pytest.raises(ValueError, match="return_log_prob=False"):
+        TanhNormalSampler(normal)
+    with pytest.raises(ValueError, match="one parameter TensorDictModule"):
+        TanhNormalSampler(TensorDictSequential(actor.module[0]))

@@ -1,0 +1,152 @@
+r"""A tanh-Gaussian actor's draws in plain tensor operations, for collecting on-policy batches.
+
+A :class:`~torchrl.modules.ProbabilisticActor` over a :class:`~torchrl.modules.TanhNormal`
+builds a ``torch.distributions`` object at every step (an ``Independent`` ``Normal``, a
+``TransformedDistribution``, argument broadcasting, the transforms' caches) to draw one action.
+With one env and a small MLP that machinery, not the network, is most of a collection step.
+:class:`TanhNormalSampler` draws the same action with the same log-probability from the same
+parameters with a handful of tensor operations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import (
+    InteractionType,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+    interaction_type,
+)
+from torchrl.modules import TanhNormal
+
+__all__ = ["TanhNormalSampler"]
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+_LOG_2 = math.log(2.0)
+
+
+class TanhNormalSampler(TensorDictModuleBase):
+    r"""Runs a tanh-Gaussian ``ProbabilisticActor`` under ``ExplorationType.RANDOM`` without
+    building a distribution: what a collector needs from an on-policy actor.
+
+    With :math:`(\mu, \sigma)` from the actor's parameter module and
+    :math:`\epsilon \sim \mathcal{N}(0, I)` from torch's global generator,
+
+    .. math::
+        u = \mu + \sigma \epsilon, \qquad a = \tanh(u), \qquad
+        \log \pi(a \mid s) = \sum_i \Big[\log \mathcal{N}(u_i; \mu_i, \sigma_i)
+            - 2\big(\log 2 - u_i - \mathrm{softplus}(-2 u_i)\big)\Big]
+
+    (the second term is :math:`\log(1 - \tanh^2 u_i)` in its stable form), with ``tanh`` kept
+    inside :math:`\pm(1 - \varepsilon)` as torchrl's safe tanh does. These are the operations,
+    in the same order and with the same draws, of :class:`~torchrl.modules.TanhNormal`'s
+    ``rsample_and_log_prob``: the same generator state gives bit-identical actions and
+    log-probabilities (tests check it). It writes the actor's keys: its parameter module's
+    outputs (``"loc"``, ``"scale"``), the action and the log-probability.
+
+    Under any other exploration type (``DETERMINISTIC``, ``MEAN``, ``MODE``; and the actor's
+    own default when none is set) it calls the actor itself. It runs without gradients: PPO
+    computes its own log-probabilities from the stored actions. It holds the actor as a
+    submodule, so its parameters and ``state_dict`` are the actor's (a collector's weight
+    updates reach the actor).
+
+    Args:
+        actor: a ``ProbabilisticActor`` of a parameter module (one ``TensorDictModule`` writing
+            ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` with ``return_log_prob``,
+            as :func:`~hybrid_torchrl.modules.make_gail_policy` builds.
+
+    Raises:
+        ValueError: the actor is not of that form (another distribution or bounds, extra
+            distribution arguments, several samples, its own generator).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.envs import ExplorationType, set_exploration_type
+        >>> from torchrl.modules import ProbabilisticActor, TanhNormal
+        >>> from tensordict.nn.distributions import NormalParamExtractor
+        >>> net = torch.nn.Sequential(torch.nn.Linear(3, 4), NormalParamExtractor())
+        >>> actor = ProbabilisticActor(
+        ...     TensorDictModule(net, ["observation"], ["loc", "scale"]),
+        ...     in_keys=["loc", "scale"], distribution_class=TanhNormal, return_log_prob=True)
+        >>> sampler = TanhNormalSampler(actor)
+        >>> td = TensorDict({"observation": torch.randn(5, 3)}, batch_size=[5])
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     _ = torch.manual_seed(0); fast = sampler(td.clone())
+        ...     _ = torch.manual_seed(0); slow = actor(td.clone())
+        >>> bool((fast["action"] == slow["action"]).all())
+        True
+        >>> bool((fast["action_log_prob"] == slow["action_log_prob"]).all())
+        True
+    """
+
+    def __init__(self, actor: ProbabilisticTensorDictSequential) -> None:
+        super().__init__()
+        modules = list(getattr(actor, "module", []))
+        if len(modules) != 2 or not isinstance(modules[0], TensorDictModule):
+            raise ValueError(
+                "TanhNormalSampler needs a ProbabilisticActor of one parameter TensorDictModule "
+                f"and its distribution module, got {type(actor).__name__}"
+            )
+        params, dist = modules
+        problems = []
+        if dist.distribution_class is not TanhNormal:
+            problems.append(f"distribution {getattr(dist.distribution_class, '__name__', '?')}")
+        kwargs = dict(dist.distribution_kwargs)
+        for name, bound in (("low", -1.0), ("high", 1.0)):
+            value = kwargs.pop(name, bound)
+            if not bool((torch.as_tensor(value) == bound).all()):
+                problems.append(f"{name}={value}")
+        if kwargs:
+            problems.append(f"distribution kwargs {sorted(kwargs)}")
+        if not dist.return_log_prob:
+            problems.append("return_log_prob=False")
+        if dist.num_samples is not None:
+            problems.append(f"num_samples={dist.num_samples}")
+        if getattr(dist, "_generator", None) is not None:
+            problems.append("a generator of its own")
+        if list(dist.in_keys) != list(params.out_keys) or len(dist.in_keys) != 2:
+            problems.append(f"distribution in_keys {dist.in_keys} from {params.out_keys}")
+        if len(dist.dist_sample_keys) != 1:
+            problems.append(f"sample keys {dist.dist_sample_keys}")
+        if problems:
+            raise ValueError(
+                "TanhNormalSampler draws a TanhNormal on [-1, 1] with its log-probability and "
+                f"nothing else; this actor has {', '.join(map(str, problems))}"
+            )
+        self.actor = actor  # the only submodule: the state dict is the actor's
+        self._default_interaction = dist.default_interaction_type
+        self._action_key = dist.dist_sample_keys[0]
+        self._log_prob_key = dist.log_prob_key
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = [*params.out_keys, self._action_key, self._log_prob_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if (interaction_type() or self._default_interaction) is not InteractionType.RANDOM:
+            return self.actor(tensordict)
+        with torch.no_grad():
+            params = self.actor.module[0]
+            loc_key, scale_key = params.out_keys
+            params(tensordict)
+            loc, scale = tensordict.get(loc_key), tensordict.get(scale_key)
+            # torch.distributions.Normal broadcasts loc and scale, then rsample draws
+            # empty(shape).normal_(): the same draws from the same generator state.
+            loc, scale = torch.broadcast_tensors(loc, scale)
+            eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+            preimage = loc + eps * scale
+            limit = 1.0 - torch.finfo(preimage.dtype).resolution
+            action = preimage.tanh().clamp(-limit, limit)
+            normal = (-((preimage - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(
+                -1
+            )
+            jacobian = (
+                2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))
+            ).sum(-1)
+            tensordict.set(self._action_key, action)
+            tensordict.set(self._log_prob_key, normal - jacobian)
+        return tensordict

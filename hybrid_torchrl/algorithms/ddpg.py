@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -42,6 +43,7 @@ from hybrid_torchrl.algorithms.common import (
     write_config,
 )
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
+from hybrid_torchrl.algorithms.selection import ValidationSchedule
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import make_ddpg_actor, make_ddpg_critic
 from hybrid_torchrl.trainers.hooks import ScoreHook
@@ -110,6 +112,12 @@ class DDPGConfig:
     critic_hidden: list[int] = field(default_factory=lambda: [64, 64])
     max_grad_norm: float | None = None
     """Clip each network's gradient norm (Baselines' ``clip_norm``, default off)."""
+    eval_every: int = 0
+    """Frames between greedy validation episodes (``mu(s)``, no noise); the best actor evaluated
+    becomes the teacher (DDPG's actor can collapse late in training). 0: no evaluation, the
+    teacher is the last actor."""
+    eval_episodes: int = 1
+    """Episodes per validation."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -139,6 +147,11 @@ class DDPGConfig:
                 raise ValueError(f"ddpg.{name} must be > 0, got {value}")
         if self.warmup_frames < 0:
             raise ValueError(f"ddpg.warmup_frames must be >= 0, got {self.warmup_frames}")
+        if self.eval_every < 0 or self.eval_episodes <= 0:
+            raise ValueError(
+                f"ddpg needs eval_every >= 0 (0: off) and eval_episodes > 0, got "
+                f"{self.eval_every}, {self.eval_episodes}"
+            )
         for name in ("critic_lr", "actor_lr", "noise_sigma", "noise_theta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ddpg.{name} must be > 0, got {getattr(self, name)}")
@@ -216,6 +229,7 @@ def train_ddpg(
     progress: bool = True,
     collector: CollectorConfig | None = None,
     on_batch: Callable[[TensorDictBase], None] | None = None,
+    make_eval_env: EnvFactory | None = None,
 ) -> TensorDictModule:
     """Trains a DDPG agent and returns its deterministic actor (``"observation"`` -> ``"action"``).
 
@@ -225,6 +239,13 @@ def train_ddpg(
     extends a finished run. The replay buffer is not saved (up to 1e6 transitions); it refills
     from the resumed actor, whose updates start again once it holds ``batch_size`` transitions.
     A checkpoint is written after every epoch and at the end, atomically.
+
+    With ``config.eval_every``, the actor drives ``config.eval_episodes`` greedy validation
+    episodes (seeds from ``seed + 10_000``, apart from the pipeline's recording and evaluation
+    seeds) every ``eval_every`` frames and once at the end; the best-scoring actor is the teacher,
+    saved as ``out_dir/actor.pt`` (without evaluations: the last actor). Every evaluation is kept
+    in ``out_dir/evaluations.json`` and logged as ``train/greedy_score``; they resume with the
+    checkpoint.
 
     Logs, with the frame count as step: ``train/score/*`` (returns of the episodes that ended in
     a cycle, from the env's reward), ``train/loss_actor``, ``train/loss_value``,
@@ -246,6 +267,8 @@ def train_ddpg(
         on_batch: called with every collected batch (shape ``[num_envs, rollout_steps]``, with
             a leading worker dimension for ``multiprocess``) after it entered the replay buffer
             and before the cycle's updates.
+        make_eval_env: the env factory of the validation episodes, whole episodes (default
+            ``make_env``); one env at a time.
 
     Raises:
         ValueError: for an env whose specs do not fit (see
@@ -261,6 +284,7 @@ def train_ddpg(
         progress=progress,
         collector=collector,
         on_batch=on_batch,
+        make_eval_env=make_eval_env or make_env,
     )
     return loop.run()
 
@@ -280,6 +304,7 @@ class _DDPGLoop(TrainingLoop):
         progress: bool,
         collector: CollectorConfig | None,
         on_batch: Callable[[TensorDictBase], None] | None,
+        make_eval_env: EnvFactory,
     ) -> None:
         super().__init__(
             out_dir,
@@ -290,7 +315,7 @@ class _DDPGLoop(TrainingLoop):
             collector=collector,
         )
         self.make_env, self.config, self.seed, self.device = make_env, config, seed, device
-        self.on_batch = on_batch
+        self.on_batch, self.make_eval_env = on_batch, make_eval_env
 
     def build(self) -> None:
         config, device = self.config, self.device
@@ -323,6 +348,17 @@ class _DDPGLoop(TrainingLoop):
         self.score_hook = ScoreHook()
         self.updates = 0
         self.cycle_losses: list[tuple[float, float]] = []
+        self.validation = ValidationSchedule(
+            self.out_dir,
+            self.actor,
+            self.make_eval_env,
+            every=config.eval_every,
+            episodes=config.eval_episodes,
+            # The seed, not seed + frames: validation episodes are the same after a resume.
+            seed=self.seed,
+            device=device,
+            max_envs=1,
+        )
 
     def checkpoint_components(self) -> dict[str, Stateful]:
         return {
@@ -330,7 +366,12 @@ class _DDPGLoop(TrainingLoop):
             "actor_optimizer": self.actor_optimizer,
             "critic_optimizer": self.critic_optimizer,
             "exploration": self.exploration,
+            "selection": self.validation.selection,
         }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        # Checkpoints written before the validation episodes existed hold no selection.
+        super().load_state_dict({"selection": None, **state})
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
@@ -344,6 +385,7 @@ class _DDPGLoop(TrainingLoop):
             storage=LazyTensorStorage(config.buffer_size, device=self.device),
             batch_size=config.batch_size,
         )
+        self.validation.start(self.frames_done)
         return collector
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
@@ -387,8 +429,16 @@ class _DDPGLoop(TrainingLoop):
         # Baselines' epochs: a checkpoint closes each one.
         return self._epoch_ends()
 
+    def after_batch(self) -> dict[str, float]:
+        return self.validation.after_batch(self.frames_done)
+
+    def before_final_checkpoint(self) -> dict[str, float]:
+        return self.validation.evaluate(self.frames_done)
+
     def finish(self) -> TensorDictModule:
-        torch.save(self.actor.state_dict(), self.out_dir / ACTOR_FILE)
+        # A run killed between its last batch and its last evaluation evaluates here.
+        self.log(self.validation.evaluate(self.frames_done))
+        torch.save(self.validation.best_weights(), self.out_dir / ACTOR_FILE)
         write_config(self.out_dir, self.config)
         return self.actor.eval()
 

@@ -7,7 +7,6 @@ runs the loop around it.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,8 +29,9 @@ from hybrid_torchrl.algorithms.common import (
     write_config,
 )
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
+from hybrid_torchrl.algorithms.selection import ValidationSchedule, greedy_return
 from hybrid_torchrl.collectors import CollectorConfig
-from hybrid_torchrl.modules import CNN_LAYOUTS, deterministic_policy, make_q_network
+from hybrid_torchrl.modules import CNN_LAYOUTS, make_q_network
 from hybrid_torchrl.trainers.hooks import ScoreHook
 
 __all__ = [
@@ -46,7 +46,6 @@ __all__ = [
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 
 TEACHER_FILE = "teacher.pt"
-_EVAL_SEED_OFFSET = 10_000
 
 
 @dataclass
@@ -274,7 +273,15 @@ class _DQNLoop(TrainingLoop):
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=config.lr)
         self.updates = 0
-        self.selection = _Selection(self.out_dir, self.actor)
+        self.validation = ValidationSchedule(
+            self.out_dir,
+            self.actor,
+            self.make_eval_env,
+            every=config.eval_every,
+            episodes=config.eval_episodes,
+            seed=self.seed,
+            device=device,
+        )
         self.score_hook = ScoreHook()
         # Only what the loss reads: a teacher on the compact state keeps no frames in memory.
         self.transition_keys = [config.obs_key, ("next", config.obs_key), "action"]
@@ -287,7 +294,7 @@ class _DQNLoop(TrainingLoop):
             "loss": self.loss,
             "optimizer": self.optimizer,
             "exploration": self.exploration,
-            "selection": self.selection,
+            "selection": self.validation.selection,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -304,8 +311,7 @@ class _DQNLoop(TrainingLoop):
             init_random_frames=max(0, config.learning_starts - self.frames_done),
         )
         self.buffer = make_replay_buffer(config, self.device)
-        every = config.eval_every
-        self.next_eval = (self.frames_done // every + 1) * every if every else None
+        self.validation.start(self.frames_done)
         return collector
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
@@ -336,32 +342,17 @@ class _DQNLoop(TrainingLoop):
         return postfix
 
     def after_batch(self) -> dict[str, float]:
-        if self.next_eval is None or self.frames_done < self.next_eval:
-            return {}
-        self.next_eval += self.config.eval_every
-        return self._evaluate()
+        return self.validation.after_batch(self.frames_done)
 
     def before_final_checkpoint(self) -> dict[str, float]:
-        return self._evaluate()
+        return self.validation.evaluate(self.frames_done)
 
     def finish(self) -> QValueActor:
-        self.log(self._evaluate())  # a run killed between its last batch and its last evaluation
-        torch.save(self.selection.best_weights(), self.out_dir / TEACHER_FILE)
+        # A run killed between its last batch and its last evaluation evaluates here.
+        self.log(self.validation.evaluate(self.frames_done))
+        torch.save(self.validation.best_weights(), self.out_dir / TEACHER_FILE)
         write_config(self.out_dir, self.config)
         return self.actor
-
-    def _evaluate(self) -> dict[str, float]:
-        if not self.config.eval_every or self.selection.evaluated(self.frames_done):
-            return {}
-        score = greedy_score(
-            self.make_eval_env,
-            self.actor,
-            self.config.eval_episodes,
-            seed=self.seed + _EVAL_SEED_OFFSET,
-            device=self.device,
-        )
-        self.selection.add(self.frames_done, score)
-        return {"train/greedy_score": score}
 
 
 def _with_episode_reward(env: EnvBase) -> EnvBase:
@@ -408,53 +399,6 @@ def greedy_score(
     device: str | torch.device = "cpu",
 ) -> float:
     """Mean score of ``actor``'s greedy play over the first ``episodes`` games that end, in
-    ``min(episodes, 8)`` games at a time seeded from ``seed``."""
-    num_envs = min(episodes, 8)
-    env = make_env(num_envs, seed, device)
-    policy = deterministic_policy(actor)
-    scores: list[float] = []
-    running = torch.zeros(num_envs)
-    tensordict = env.reset()
-    while len(scores) < episodes:
-        tensordict = env.step(policy(tensordict))
-        running += tensordict["next", "reward"].reshape(num_envs).cpu()
-        done = tensordict["next", "done"].reshape(num_envs).cpu()
-        scores += running[done].tolist()
-        running[done] = 0.0
-        tensordict = env.step_mdp(tensordict)
-        if done.any():
-            tensordict = env.reset(tensordict.set("_reset", done.reshape(num_envs, 1)))
-    env.close()
-    return sum(scores[:episodes]) / episodes
-
-
-class _Selection:
-    """The greedy evaluations of a training run and the weights of the best one."""
-
-    def __init__(self, out_dir: Path, actor: QValueActor) -> None:
-        self.file = out_dir / "evaluations.json"
-        self.actor = actor
-        self.scores: list[tuple[int, float]] = []
-        self.best: dict[str, Any] | None = None
-
-    def load_state_dict(self, state: dict[str, Any] | None) -> None:
-        if state:
-            self.scores = [(int(f), float(s)) for f, s in state["scores"]]
-            self.best = state["best"]
-
-    def evaluated(self, frames: int) -> bool:
-        return any(f == frames for f, _ in self.scores)
-
-    def add(self, frames: int, score: float) -> None:
-        self.scores.append((frames, score))
-        if self.best is None or score > self.best["score"]:
-            weights = {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
-            self.best = {"frames": frames, "score": score, "weights": weights}
-        best = {"frames": self.best["frames"], "score": self.best["score"]}
-        self.file.write_text(json.dumps({"evaluations": self.scores, "best": best}, indent=2))
-
-    def best_weights(self) -> dict[str, torch.Tensor]:
-        return self.actor.state_dict() if self.best is None else self.best["weights"]
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"scores": self.scores, "best": self.best}
+    ``min(episodes, 8)`` games at a time seeded from ``seed``
+    (:func:`~hybrid_torchrl.algorithms.selection.greedy_return`)."""
+    return greedy_return(make_env, actor, episodes, seed=seed, device=device)

@@ -326,6 +326,13 @@ def _torcs() -> tuple[PaperSetting, ...]:
             source_value=64,
         ),
         PaperSetting(
+            "ddpg.eval_every",
+            "DDPG teacher selection",
+            NOT_STATED,
+            source="0: the last actor; else the best of greedy validation races every so many "
+            "frames",
+        ),
+        PaperSetting(
             "ddpg.noise",
             "DDPG exploration noise",
             NOT_STATED,

@@ -135,6 +135,7 @@ class ContinuousMethod:
             run.task.teacher_env,
             config.ddpg,
             run.layout.teacher_dir,
+            make_eval_env=run.task.eval_env,
             **run.training_options(logger),
         )
         return {"frames": config.ddpg.run_frames}

@@ -15,6 +15,7 @@ from torchrl.envs.transforms import ActionScaling
 
 from hybrid_torchrl.algorithms.common import check_continuous_env
 from hybrid_torchrl.algorithms.ddpg import DDPGConfig, load_ddpg, train_ddpg
+from hybrid_torchrl.algorithms.selection import VALIDATION_SEED_OFFSET, greedy_return
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import deterministic_policy, make_ddpg_actor
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint
@@ -120,6 +121,8 @@ def test_defaults_are_table_iii() -> None:
         ({"rollout_steps": 0}, "rollout_steps"),
         ({"actor_hidden": []}, "actor_hidden"),
         ({"warmup_frames": -1}, "warmup_frames"),
+        ({"eval_every": -1}, "eval_every >= 0"),
+        ({"eval_episodes": 0}, "eval_episodes > 0"),
     ],
 )
 def test_config_rejects_bad_values(overrides, message) -> None:
@@ -197,6 +200,42 @@ def test_interrupted_run_resumes_where_its_checkpoint_stopped(tmp_path: Path) ->
     )
     assert sum(longer) == 80
     assert load_checkpoint(tmp_path / "checkpoint.pt")["frames"] == 480
+
+
+def test_validation_keeps_the_best_actor_and_resumes_with_its_evaluations(tmp_path: Path) -> None:
+    config = small_config(eval_every=120, eval_episodes=1)
+    batches: list[int] = []
+
+    def stop_after_five(batch: TensorDictBase) -> None:
+        batches.append(batch.numel())
+        if len(batches) == 5:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train_ddpg(
+            make_pendulum, config, tmp_path, seed=3, progress=False, on_batch=stop_after_five
+        )
+    # The validation after batch 3 (120 frames) is in the checkpoint written at 160.
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["frames"] == 160 and [f for f, _ in state["selection"]["scores"]] == [120]
+
+    logger = RecordingLogger()
+    train_ddpg(make_pendulum, config, tmp_path, seed=3, progress=False, logger=logger)
+    evaluations = json.loads((tmp_path / "evaluations.json").read_text())
+    assert [frames for frames, _ in evaluations["evaluations"]] == [120, 240, 360, 400]
+    assert [step for step, _ in logger.values("train/greedy_score")] == [240, 360, 400]
+    best = max(evaluations["evaluations"], key=lambda e: e[1])
+    assert evaluations["best"] == {"frames": best[0], "score": best[1]}
+    # The teacher is the best actor evaluated, and its score is what it drives on those seeds.
+    teacher = torch.load(tmp_path / "actor.pt", weights_only=True)
+    final = load_checkpoint(tmp_path / "checkpoint.pt")
+    for name, value in final["selection"]["best"]["weights"].items():
+        assert torch.equal(teacher[name], value)
+    env = make_pendulum(1, 0)
+    actor = load_ddpg(env, tmp_path)
+    env.close()
+    replayed = greedy_return(make_pendulum, actor, 1, seed=3 + VALIDATION_SEED_OFFSET)
+    assert replayed == pytest.approx(best[1], rel=1e-5)
 
 
 def test_checkpoint_holds_the_trained_actor_and_loads_back(tmp_path: Path) -> None:

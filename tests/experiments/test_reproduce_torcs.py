@@ -89,6 +89,11 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
         assert after[name] == before[name], f"{name} was redone"  # same finish time and facts
         assert f"{name}: already finished, skipped" in result.stdout
 
+    # The DDPG teacher is the best of its validation races (ddpg.eval_every=300 of 600 frames).
+    evaluations = json.loads((run / "teacher" / "evaluations.json").read_text())
+    assert [frames for frames, _ in evaluations["evaluations"]] == [300, 600]
+    assert evaluations["best"]["score"] == max(s for _, s in evaluations["evaluations"])
+
     # The table: every agent, every column, recomputed from its rollouts.
     rows = _rows(run)
     assert list(rows) == list(AGENTS)

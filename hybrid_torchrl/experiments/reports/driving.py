@@ -188,6 +188,13 @@ class DrivingReport:
             (agent, *read_scalar_csv(layout.scalar_log(agent, "train/score/mean")))
             for agent in layout.trained_agents
         ]
+        # The teacher's greedy validation races (ddpg.eval_every): the best one is the teacher.
+        curves.append(
+            (
+                f"{layout.teacher}, greedy validation",
+                *read_scalar_csv(layout.scalar_log(layout.teacher, "train/greedy_score")),
+            )
+        )
         names.append(
             curve_chart(
                 layout.chart("training_curves.png"),

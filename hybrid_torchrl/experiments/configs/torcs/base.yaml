@@ -44,6 +44,8 @@ ddpg:                   # Table III (see DDPGConfig for how "tau 10" and "epochs
   noise_sigma_end: null
   actor_hidden: [64, 64]
   critic_hidden: [64, 64]
+  eval_every: 0         # frames between greedy validation episodes; the best actor is the teacher (0: the last)
+  eval_episodes: 1
 gail:                   # Table IV is empty in our copy of the paper: OpenAI Baselines' GAIL defaults
   total_frames: 5000000
   frames_per_batch: 1024

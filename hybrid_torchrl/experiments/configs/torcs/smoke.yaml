@@ -15,6 +15,7 @@ ddpg:
   batch_size: 32
   warmup_frames: 200
   noise_annealing_frames: 600
+  eval_every: 300
 gail:
   total_frames: 400
   frames_per_batch: 100

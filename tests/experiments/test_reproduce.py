@@ -72,6 +72,8 @@ def test_smoke_run_killed_mid_training_resumes_to_the_full_table(tmp_path):
     report = (run / "report.md").read_text()
     assert "human-proxy data (`human_proxy`), not human play" in report
     assert "**Calibration:** the Apple game's rules" in report
+    assert "| dqn > hybrid |" in report and "| human_proxy > il |" in report
+    assert "- softened teacher (T 0.1) on the RL-expert states: mean entropy" in report
     departures = report.split("## Departures from the paper", 1)[1]
     assert "| Frame skip (Table I) | – | 4 | 1 | departs |" in departures
     assert "smoke: toy size, for tests only" in departures

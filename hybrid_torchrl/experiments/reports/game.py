@@ -10,6 +10,7 @@ report adds each agent's two-sample test (:mod:`hybrid_torchrl.evaluation.human_
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +20,7 @@ from tensordict.nn import TensorDictModule
 from hybrid_torchrl.data import ExpertDataset
 from hybrid_torchrl.evaluation.games import COLUMNS, game_row
 from hybrid_torchrl.evaluation.run_judge import RunJudge
+from hybrid_torchrl.evaluation.significance import welch_t_test
 from hybrid_torchrl.experiments.reports.common import (
     bar_chart,
     curve_chart,
@@ -26,8 +28,9 @@ from hybrid_torchrl.experiments.reports.common import (
     read_scalar_csv,
 )
 from hybrid_torchrl.experiments.run import Run
+from hybrid_torchrl.objectives.functional import temperature_softmax
 
-__all__ = ["COLUMNS", "GameReport"]
+__all__ = ["COLUMNS", "GameReport", "ordering_tests", "softened_teacher_note"]
 
 HEADER = (
     "Agent",
@@ -83,6 +86,8 @@ class GameReport:
             "",
             f"Human agreement: top-1 agreement with {len(human_test)} held-out "
             f"`{run.layout.human_label}` test actions on the human's states.",
+            "",
+            *ordering_tests(run),
         ]
 
     def settings(self, run: Run) -> list[str]:
@@ -97,6 +102,7 @@ class GameReport:
             + (", Double DQN" if dqn.double_dqn else "")
             + (f", rewards clipped to ±{dqn.reward_clip:g}" if dqn.reward_clip else "")
             + (f"; its training env only: {teacher_only}" if teacher_only else ""),
+            softened_teacher_note(run),
             f"- students: alpha {student.alpha} (hybrid) / 0 (IL), T {student.temperature}, "
             f"lr {student.lr}, dropout {student.dropout}, {student.epochs} epochs, "
             f"split {student.train_size} / {student.test_size} per source, "
@@ -158,3 +164,56 @@ class GameReport:
             )
         )
         return [name for name in names if name is not None]
+
+
+def _episode_scores(run: Run, agent: str) -> list[float]:
+    layout = run.layout
+    folder = layout.rollouts(agent)
+    if not folder.exists() and agent == layout.human_label:
+        folder = layout.human_data  # a person's recording is evaluated from itself
+    return ExpertDataset.open(folder, verify=False).episode_returns
+
+
+def ordering_tests(run: Run) -> list[str]:
+    """The paper's score orderings (RL > hybrid > human >= IL), each with Welch's t-test over
+    the evaluation episodes (one-sided p of the claim)."""
+    layout = run.layout
+    human, teacher = layout.human_label, layout.teacher
+    claims = [(teacher, "hybrid"), ("hybrid", human), (human, "il"), ("hybrid", "il")]
+    lines = [
+        "Score orderings (Table V/VI's: RL > hybrid > human >= IL), Welch's t-test over the "
+        "evaluation episodes; p: one-sided p-value of the claim.",
+        "",
+        "| claim | difference of means | t | df | p |",
+        "|---|---|---|---|---|",
+    ]
+    for better, worse in claims:
+        if better not in layout.agents or worse not in layout.agents:
+            continue
+        a, b = _episode_scores(run, better), _episode_scores(run, worse)
+        if len(a) < 2 or len(b) < 2:
+            continue
+        test = welch_t_test(a, b)
+        lines.append(
+            f"| {better} > {worse} | {test.difference:.4g} | {test.t:.3g} | {test.df:.3g} | "
+            f"{test.p_greater:.3g} |"
+        )
+    return lines
+
+
+def softened_teacher_note(run: Run) -> str:
+    """How much the distillation target says: the mean entropy of the softened teacher policy
+    softmax(Q / T) on the RL-expert states, against ln(number of actions) for a uniform one."""
+    data = ExpertDataset.open(run.layout.rl_expert_data, verify=False)
+    values = data.storage_td["teacher_action_value"].float()
+    temperature = run.config.student.temperature
+    policy = temperature_softmax(values, temperature)
+    entropy = -(policy * policy.clamp_min(1e-12).log()).sum(-1).mean().item()
+    uniform = math.log(values.shape[-1])
+    spread = (values.max(-1).values - values.min(-1).values).mean().item()
+    return (
+        f"- softened teacher (T {temperature}) on the RL-expert states: mean entropy "
+        f"{entropy:.3f} nats against ln {values.shape[-1]} = {uniform:.3f} for a uniform policy; "
+        f"the teacher's Q-values spread {spread:.3g} across actions on average (T assumes "
+        "Q-values on the game's score scale)"
+    )

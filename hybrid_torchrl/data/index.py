@@ -6,7 +6,9 @@ in order (no header: ``meta.json`` gives the layout)::
     end         uint64                  transitions in the dataset up to this episode's end
     frames_end  uint64[F]               frames in each frames file up to this episode's end
     return      float64                 the episode's undiscounted return
-    digest      uint8[files, 32]        BLAKE2b-256 of the episode's bytes in each data file
+    digest      uint8[files, 32]        the digest of the episode's bytes in each data file, by
+                                        the dataset's ``checksum_algorithm`` (BLAKE3-256, or
+                                        BLAKE2b-256 in datasets written before BLAKE3)
     check       uint8[16]               BLAKE2b-128 of this record's other bytes and its number,
                                         keyed with the dataset's id
 
@@ -15,6 +17,10 @@ the commit. The number of committed episodes is the index size divided by the re
 reader learns it from one ``stat`` and checks the last record only (O(1) in the number of
 episodes); a partial record at the end is an append that never completed and is ignored. The
 ``check`` field catches a damaged record, and one copied from another dataset or another place.
+
+The ``check`` stays BLAKE2b-128 whatever the digests' algorithm: it covers a record of a few
+hundred bytes, where hashlib's BLAKE2b costs about a microsecond and takes the dataset's 16-byte
+id as its key directly, and a record is then checked the same way in every schema 2 dataset.
 """
 
 from __future__ import annotations
@@ -25,11 +31,13 @@ import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
+import blake3
 import numpy as np
 
 from hybrid_torchrl.data.meta import (
+    CHECKSUM_ALGORITHMS,
     FRAMES,
     INDEX_FILE,
     DatasetError,
@@ -40,8 +48,8 @@ from hybrid_torchrl.data.meta import (
 DIGEST_SIZE = 32
 CHECK_SIZE = 16
 VERIFY_CHUNK = 8 << 20
-# Verification splits files into pieces of about this size, hashed in parallel threads (hashlib
-# releases the GIL), so that a single large frames file still uses every core.
+# Verification splits files into pieces of about this size, read and hashed by parallel threads
+# (reads and both hashes release the GIL), so that a single large frames file still uses every core.
 VERIFY_PIECE = 64 << 20
 
 
@@ -58,9 +66,37 @@ def record_dtype(num_files: int, num_frame_files: int) -> np.dtype:
     return np.dtype(fields)
 
 
-def digest(data: Any) -> bytes:
-    """Returns the BLAKE2b-256 digest of a bytes-like object."""
-    return hashlib.blake2b(data, digest_size=DIGEST_SIZE).digest()
+class Hasher(Protocol):
+    """What :func:`new_hasher` returns: ``hashlib``'s interface, which ``blake3`` shares."""
+
+    def update(self, data: Any, /) -> object: ...
+
+    def digest(self) -> bytes: ...
+
+
+def new_hasher(algorithm: str) -> Hasher:
+    """Returns an empty hasher for a ``checksum_algorithm`` of :data:`CHECKSUM_ALGORITHMS`.
+
+    Both release the GIL while they hash a large buffer, so threads hash in parallel.
+
+    Raises:
+        DatasetError: naming an unknown algorithm.
+    """
+    if algorithm == "blake3-256":
+        return blake3.blake3()
+    if algorithm == "blake2b-256":
+        return hashlib.blake2b(digest_size=DIGEST_SIZE)
+    raise DatasetError(
+        f"unknown checksum_algorithm {algorithm!r} (known: "
+        f"{', '.join(map(repr, CHECKSUM_ALGORITHMS))})"
+    )
+
+
+def digest(data: Any, algorithm: str) -> bytes:
+    """Returns the 32-byte digest of a bytes-like object by ``algorithm``."""
+    hasher = new_hasher(algorithm)
+    hasher.update(data)
+    return hasher.digest()
 
 
 def record_check(key: bytes, number: int, record: np.ndarray) -> bytes:
@@ -91,6 +127,8 @@ class EpisodeIndex:
         self.frame_files = [entry for entry in self.files if entry["kind"] == FRAMES]
         self.dtype = record_dtype(len(self.files), len(self.frame_files))
         self.key = bytes.fromhex(meta["dataset_id"])
+        self.algorithm: str = meta["checksum_algorithm"]
+        new_hasher(self.algorithm)  # an unknown algorithm is refused before any file is read
 
     def committed(self) -> int:
         """Returns the number of whole records (committed episodes), from the file's size."""
@@ -233,7 +271,9 @@ def verify_files(path: Path, index: EpisodeIndex, records: np.ndarray) -> None:
 
     def run(task: tuple[Any, ...]) -> tuple[int, int] | None:
         position, name, first, starts, ends = task
-        bad = _verify_piece(path / name, starts, ends, digests[first : first + len(ends), position])
+        bad = _verify_piece(
+            path / name, starts, ends, digests[first : first + len(ends), position], index.algorithm
+        )
         return None if bad is None else (position, first + bad)
 
     if workers == 1:
@@ -253,13 +293,13 @@ def verify_files(path: Path, index: EpisodeIndex, records: np.ndarray) -> None:
 
 
 def _verify_piece(
-    file: Path, starts: np.ndarray, ends: np.ndarray, expected: np.ndarray
+    file: Path, starts: np.ndarray, ends: np.ndarray, expected: np.ndarray, algorithm: str
 ) -> int | None:
     """Hashes episodes ``[starts[i], ends[i])`` of ``file``; returns the first bad one's position."""
     begin, finish = int(starts[0]), int(ends[-1])
     buffer = bytearray(min(VERIFY_CHUNK, max(finish - begin, 1)))
     view = memoryview(buffer)
-    hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+    hasher = new_hasher(algorithm)
     episode = 0
     position = begin
     with open(file, "rb", buffering=0) as handle:
@@ -278,7 +318,7 @@ def _verify_piece(
                 hasher.update(view[offset:cut])
                 if hasher.digest() != expected[episode].tobytes():
                     return episode
-                hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+                hasher = new_hasher(algorithm)
                 offset = cut
                 episode += 1
             hasher.update(view[offset:count])

@@ -18,8 +18,8 @@ layout of the files, and again only when a later writer adds new ``user_metadata
 does not depend on the number of episodes. The episodes are in ``episodes.idx``
 (:mod:`hybrid_torchrl.data.index`): committing an episode appends its bytes to every data file,
 fsyncs them, then appends and fsyncs one record (the commit point) that holds the episode's end,
-its return and a BLAKE2b-256 digest of its bytes in every file, so appending costs the same at
-the 100,000th episode as at the first. Bytes past the last record belong to an episode whose
+its return and a 32-byte digest of its bytes in every file, so appending costs the same at the
+100,000th episode as at the first. Bytes past the last record belong to an episode whose
 commit never happened: readers ignore them and the next writer cuts them off.
 
 Frame-stacked observations (a leaf and its ``("next", ...)`` twin of per-step shape
@@ -27,8 +27,13 @@ Frame-stacked observations (a leaf and its ``("next", ...)`` twin of per-step sh
 frames (:mod:`hybrid_torchrl.data.frames`): each distinct frame once and two offsets per
 transition, from which a stack is rebuilt exactly when it is read.
 
-BLAKE2b (hashlib's, in C): it hashes well above this machine's disk write speed, is in every
-Python, and ``meta.json`` names it, so a later schema can move to another hash.
+The digests are BLAKE3-256 (the ``blake3`` package, Rust with SIMD): one core hashes faster than
+a disk reads or writes, so verifying a dataset and writing one are limited by the disk, not by the
+hash. ``meta.json`` names the algorithm of each dataset (``checksum_algorithm``); datasets written
+before BLAKE3 was adopted hold BLAKE2b-256 digests (hashlib's, a few times slower than a disk
+here) and are read, verified and appended to with BLAKE2b. The layout of the files is the same
+for both, which is why the schema version did not change; a reader that does not know an
+algorithm refuses the dataset, naming it.
 
 Schema 1 datasets (one ``meta.json`` rewritten per episode, SHA-256, stacks stored whole) still
 open, read-only (:mod:`hybrid_torchrl.data.legacy`); ``hybrid-torchrl dataset upgrade PATH``
@@ -79,8 +84,12 @@ DATA_DIR = "data"
 LOCK_FILE = ".lock"
 INDEX_FILE = "episodes.idx"
 
-CHECKSUM_ALGORITHM = "blake2b-256"
-"""The checksums of schema 2: hashlib's BLAKE2b with a 32-byte digest."""
+CHECKSUM_ALGORITHM = "blake3-256"
+"""The checksums of a new schema 2 dataset: BLAKE3 (the ``blake3`` package) with a 32-byte digest."""
+
+CHECKSUM_ALGORITHMS = (CHECKSUM_ALGORITHM, "blake2b-256")
+"""The checksums a schema 2 dataset may record: BLAKE3-256, or hashlib's BLAKE2b with a 32-byte
+digest (datasets written before BLAKE3)."""
 
 LEGACY_CHECKSUM_ALGORITHM = "sha256"
 """The checksums of schema 1."""
@@ -269,11 +278,12 @@ def load_meta_json(path: Path) -> dict[str, Any]:
             f"{str(meta_path)!r}: the data is {meta.get('byte_order')!r}-endian, this machine "
             f"reads {sys.byteorder!r}-endian memory maps"
         )
-    expected = CHECKSUM_ALGORITHM if version == SCHEMA_VERSION else LEGACY_CHECKSUM_ALGORITHM
-    if meta.get("checksum_algorithm") != expected:
+    algorithm = meta.get("checksum_algorithm")
+    expected = CHECKSUM_ALGORITHMS if version == SCHEMA_VERSION else (LEGACY_CHECKSUM_ALGORITHM,)
+    if algorithm not in expected:
         raise DatasetError(
-            f"{str(meta_path)!r}: checksum_algorithm {meta.get('checksum_algorithm')!r} is not "
-            f"{expected!r}"
+            f"{str(meta_path)!r}: unknown checksum_algorithm {algorithm!r} for schema {version} "
+            f"(this version of hybrid-torchrl reads {', '.join(map(repr, expected))})"
         )
     return meta
 

@@ -7,7 +7,7 @@ one (``os.replace``, the single commit point):
 2. the new files are written beside the old ones under names schema 1 never uses: the episode
    index ``episodes.idx`` and, for frame-stacked keys, ``data/<key>.frames`` and
    ``data/<key>.offsets``; a "rows" file of schema 1 already holds schema 2's bytes and is kept
-   as it is (only hashed with BLAKE2b);
+   as it is (only hashed, with BLAKE3);
 3. everything is fsynced, then the schema 2 ``meta.json`` replaces the schema 1 one;
 4. the schema 1 files schema 2 does not use (whole frame stacks) are deleted.
 
@@ -208,7 +208,9 @@ def _convert(path: Path, old: dict[str, Any]) -> dict[str, Any]:
                     chunk = _raw(encoded[entry_key][1])
                 if entry["kind"] != ROWS:
                     os.write(new_fds[entry["file"]], chunk)
-                records[number]["digest"][position] = np.frombuffer(digest(chunk), np.uint8)
+                records[number]["digest"][position] = np.frombuffer(
+                    digest(chunk, CHECKSUM_ALGORITHM), np.uint8
+                )
             records[number]["end"] = end
             if frames_end:
                 records[number]["frames_end"] = frames_end

@@ -331,9 +331,13 @@ class DatasetWriter:
                         frames_end[slot] += len(data) // self._row_bytes[position]
                         slot += 1
                     if chunk.nbytes >= _PARALLEL_HASH_BYTES:
-                        pending.append((number, position, pool.submit(digest, chunk)))
+                        pending.append(
+                            (number, position, pool.submit(digest, chunk, self._algorithm))
+                        )
                     else:
-                        records[number]["digest"][position] = np.frombuffer(digest(chunk), np.uint8)
+                        records[number]["digest"][position] = np.frombuffer(
+                            digest(chunk, self._algorithm), np.uint8
+                        )
                 transitions += length
                 records[number]["end"] = transitions
                 if frames_end:
@@ -544,6 +548,8 @@ class DatasetWriter:
     def _set_layout(self) -> None:
         files = self._meta["files"]
         self._key = bytes.fromhex(self._meta["dataset_id"])
+        # An appended dataset keeps the algorithm its earlier episodes were hashed with.
+        self._algorithm = self._meta["checksum_algorithm"]
         frames = [entry for entry in files if entry["kind"] == FRAMES]
         self._record_dtype = record_dtype(len(files), len(frames))
         self._row_bytes = [file_row_bytes(entry) for entry in files]

@@ -114,7 +114,11 @@ DAMAGES = {
     ),
     "foreign meta": (_edit_meta(format="something-else"), DatasetError, "is not a dataset"),
     "broken json": (_corrupt_json, DatasetError, "is not valid JSON"),
-    "unknown checksum": (_edit_meta(checksum_algorithm="crc32"), DatasetError, "'crc32' is not"),
+    "unknown checksum": (
+        _edit_meta(checksum_algorithm="crc32"),
+        DatasetError,
+        "unknown checksum_algorithm 'crc32'",
+    ),
     "other byte order": (_edit_meta(byte_order="big"), DatasetError, "'big'-endian"),
     "bad source": (_edit_meta(source="robot"), DatasetError, "got 'robot'"),
     "inconsistent layout": (

@@ -43,7 +43,7 @@ def test_round_trip_keeps_tensors_episodes_and_metadata(tmp_path: Path) -> None:
     assert dataset.user_metadata == {"fps": 15}
     meta = dataset.metadata
     assert meta["schema_version"] == 2 and meta["num_transitions"] == 15
-    assert meta["checksum_algorithm"] == "blake2b-256"
+    assert meta["checksum_algorithm"] == "blake3-256"
     assert meta["observation_spec"]["observation"] == {"dtype": "float32", "shape": [4]}
     assert meta["action_spec"] == {"action": {"dtype": "int64", "shape": []}}
     assert dataset.specs["pixels"] == (torch.uint8, (2, 5, 5))

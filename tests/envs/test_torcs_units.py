@@ -31,7 +31,13 @@ from hybrid_torchrl.envs.torcs.env import (  # noqa: E402
     paper_features,
 )
 from hybrid_torchrl.envs.torcs.paths import ROBOT_SOURCE_DIR, TorcsInstallation  # noqa: E402
-from hybrid_torchrl.envs.torcs.race import RaceSpec, race_xml, robot_xml  # noqa: E402
+from hybrid_torchrl.envs.torcs.race import (  # noqa: E402
+    MIN_OBSTACLE_GAP_SHARE,
+    RaceSpec,
+    obstacle_grid,
+    race_xml,
+    robot_xml,
+)
 
 # ---- wire format ---------------------------------------------------------------------------------
 
@@ -205,19 +211,72 @@ def fake_torcs(tmp_path: Path) -> TorcsInstallation:
     return TorcsInstallation(lib_dir=lib, data_dir=data)
 
 
-def test_race_xml_orders_obstacles_ahead(fake_torcs):
-    text = race_xml(
-        fake_torcs, RaceSpec(track="plain", obstacles=2, obstacle_spacing=50.0, races=3)
+def _grids(text: str) -> list[tuple[str, ...]]:
+    """(pole, rows, to start, column distance, column offset) of each race section."""
+    return re.findall(
+        r'<section name="Starting Grid">\s*<attstr name="pole position side" val="(\w+)"/>\s*'
+        r'<attnum name="rows" val="([\d.]+)"/>\s*<attnum name="distance to start" val="([-\d.]+)"/>'
+        r'\s*<attnum name="distance between columns" val="([\d.]+)"/>\s*'
+        r'<attnum name="offset within a column" val="([\d.]+)"/>',
+        text,
     )
-    assert text.count('<attstr name="name" val="Quick Race"/>') == 3 + 1  # races + header
+
+
+def test_race_xml_orders_obstacles_ahead(fake_torcs):
+    spec = RaceSpec(track="plain", obstacles=2, obstacle_spacing=50.0, races=3)
+    text = race_xml(fake_torcs, spec)
+    races = re.findall(r'<attstr name="name" val="(Quick Race[^"]*)"/>', text)
+    assert races == ["Quick Race", "Quick Race 1", "Quick Race 2", "Quick Race 3"]  # header
     drivers = re.findall(r'<attnum name="idx" val="(\d+)"/>', text)
     assert drivers == ["1", "2", "0"]  # parked cars first, the driven car last
-    assert '<attnum name="rows" val="2"/>' in text
-    assert '<attnum name="distance between columns" val="100.0"/>' in text
-    assert '<attnum name="offset within a column" val="50.0"/>' in text
-    solo = race_xml(fake_torcs, RaceSpec(track="plain"))
-    assert '<attnum name="rows" val="1"/>' in solo
+    grids = _grids(text)
+    assert len(grids) == 3 and all(g[1] == "2" for g in grids)
+    for k, (pole, _, to_start, column, offset) in enumerate(grids):
+        grid = obstacle_grid(spec, k)
+        assert (pole, float(to_start), float(column), float(offset)) == (
+            grid.pole,
+            grid.to_start,
+            grid.column_distance,
+            grid.column_offset,
+        )
+        places = grid.distances(3)
+        # The driven car is last, always at the same place; the parked cars ahead of it.
+        assert places[-1] == pytest.approx(spec.driven_car_distance, abs=1e-3) and max(
+            places[:-1]
+        ) < (places[-1] - 25.0)
+        assert min(places) >= spec.start_distance - 1e-9
+    solo = race_xml(fake_torcs, RaceSpec(track="plain", races=3))
+    assert re.findall(r'<attstr name="name" val="(Quick Race[^"]*)"/>', solo) == ["Quick Race"] * 4
+    assert [g[1:3] for g in _grids(solo)] == [("1", "25.0")]  # one section for every race
     assert re.findall(r'<attnum name="idx" val="(\d+)"/>', solo) == ["0"]
+
+
+def test_obstacle_placement_is_reproducible_per_seed_and_differs_across_seeds(fake_torcs):
+    spec = RaceSpec(track="plain", obstacles=3, races=20)
+    text = race_xml(fake_torcs, spec)
+    assert text == race_xml(fake_torcs, RaceSpec(track="plain", obstacles=3, races=20))
+    grids = _grids(text)
+    assert len(set(grids)) == 20  # every race of the file parks its cars elsewhere
+    assert {g[0] for g in grids} == {"left", "right"}  # on both sides first
+    # Another seed: other placements, none the same as any of seed 0's.
+    other = _grids(race_xml(fake_torcs, RaceSpec(track="plain", obstacles=3, races=20, seed=1)))
+    assert not set(other) & set(grids)
+    # A file that starts at episode 5 holds episodes 5, 6, ... of the same seed.
+    later = race_xml(fake_torcs, RaceSpec(track="plain", obstacles=3, races=3, first_episode=5))
+    assert _grids(later) == grids[5:8]
+    # Consecutive cars stand apart; the driven car always 25 + 3 * 80 * 1.5 m back.
+    for k in range(200):
+        places = sorted(obstacle_grid(RaceSpec(obstacles=3, seed=3), k).distances(4))
+        assert places[-1] == pytest.approx(385.0, abs=1e-3)
+        assert min(np.diff(places)) >= MIN_OBSTACLE_GAP_SHARE * 80.0 - 1e-6
+    # No jitter: the gaps are fixed, the side still drawn.
+    fixed = [obstacle_grid(RaceSpec(obstacles=2, obstacle_jitter=0.0), k) for k in range(20)]
+    assert {(g.column_distance, g.column_offset, g.to_start) for g in fixed} == {
+        (160.0, 80.0, 25.0)
+    }
+    assert {g.pole for g in fixed} == {"left", "right"}
+    other_side = {"left": "right", "right": "left"}
+    assert fixed[0].sides(3) == [fixed[0].pole, other_side[fixed[0].pole], fixed[0].pole]
 
 
 def test_robot_xml_sets_cars(fake_torcs):
@@ -233,8 +292,12 @@ def test_robot_xml_sets_cars(fake_torcs):
         ("car", "tractor", "unknown TORCS car 'tractor'"),
         ("obstacles", 10, r"obstacles must be an int in \[0, 9\]"),
         ("obstacle_spacing", 1.0, "obstacle_spacing must be > 5 m"),
+        ("obstacle_jitter", 1.0, r"obstacle_jitter must be a number in \[0, 1\)"),
+        ("obstacle_jitter", -0.1, r"obstacle_jitter must be a number in \[0, 1\)"),
+        ("seed", -1, "seed must be an int >= 0"),
+        ("first_episode", 1.5, "first_episode must be an int >= 0"),
         ("races", 0, "races must be an int >= 1"),
-        ("obstacles", 9, None),  # 25 + 9 * 80 m fits
+        ("obstacles", 7, None),  # 25 + 7 * 80 * 1.5 m fits
         ("obstacle_spacing", 200.0, None),  # no obstacles: spacing unused
         ("start_distance", 901.0, "the grid would reach 901 m"),
     ],
@@ -247,7 +310,11 @@ def test_race_spec_rejects_bad_values(fake_torcs, field, value, match):
     with pytest.raises(ValueError, match=match):
         spec.validate(fake_torcs)
     with pytest.raises(ValueError, match="the grid would reach 985 m"):
-        RaceSpec(track="plain", obstacles=8, obstacle_spacing=120.0).validate(fake_torcs)
+        RaceSpec(track="plain", obstacles=8, obstacle_spacing=120.0, obstacle_jitter=0.0).validate(
+            fake_torcs
+        )
+    with pytest.raises(ValueError, match="the grid would reach 1105 m"):
+        RaceSpec(track="plain", obstacles=9).validate(fake_torcs)
 
 
 def test_obstacles_refused_where_the_track_fixes_the_grid(fake_torcs):

@@ -37,6 +37,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -57,7 +58,13 @@ from hybrid_torchrl.envs.torcs.protocol import (
     Observation,
     encode_action,
 )
-from hybrid_torchrl.envs.torcs.race import DEFAULT_CAR, DEFAULT_TRACK, RaceSpec
+from hybrid_torchrl.envs.torcs.race import (
+    DEFAULT_CAR,
+    DEFAULT_TRACK,
+    ObstacleGrid,
+    RaceSpec,
+    obstacle_grid,
+)
 
 ENV_ID = TORCS_ENV_ID
 """The gymnasium id of :class:`TorcsEnv`, registered by ``import hybrid_torchrl``."""
@@ -127,7 +134,12 @@ class TorcsEnv(gym.Env):
         car: car model of the driven car.
         obstacles: parked cars standing on the track ahead of the car (0-9), as the paper's
             stationary bots.
-        obstacle_spacing: metres between consecutive parked cars.
+        obstacle_spacing: mean metres between consecutive parked cars.
+        obstacle_jitter: in ``[0, 1)``: how far each episode's gaps may stray from their mean
+            (:func:`~hybrid_torchrl.envs.torcs.race.obstacle_grid`).
+        seed: seed of the obstacle placements (``reset(seed=...)`` sets it anew): episode ``k``
+            after seeding parks its cars by ``obstacle_grid`` of ``(seed, k)``, whether or not
+            TORCS was restarted in between.
         max_episode_seconds: simulated seconds before truncation.
         action_repeat: robot ticks per step (0.02 or 0.022 s of simulated time each, 0.0211 s on
             average: TORCS rounds its 10 simulation steps of 0.002 s).
@@ -162,6 +174,8 @@ class TorcsEnv(gym.Env):
         car: str = DEFAULT_CAR,
         obstacles: int = 0,
         obstacle_spacing: float = 80.0,
+        obstacle_jitter: float = 0.5,
+        seed: int = 0,
         max_episode_seconds: float = 60.0,
         action_repeat: int = 1,
         offtrack_seconds: float | None = 0.5,
@@ -208,7 +222,9 @@ class TorcsEnv(gym.Env):
             car=car,
             obstacles=obstacles,
             obstacle_spacing=obstacle_spacing,
+            obstacle_jitter=obstacle_jitter,
             races=races_per_process,
+            seed=seed,
         )
         self.installation = require_torcs()
         self.spec_race.validate(self.installation)
@@ -236,6 +252,11 @@ class TorcsEnv(gym.Env):
         self._episode_over = True
         self.restarts = 0
         """TORCS processes started after the first one (crashes, hangs, exhausted race files)."""
+        self.placement_seed = seed
+        self.episode_index = -1
+        """Episodes started since the placement seed was set, minus one: the current one."""
+        self._races_planned: tuple[int, int, int] | None = None  # seed, first episode, races
+        self._races_done = 0
         self.termination_reason = ""
         self._start_time = 0.0
         self._reset_counters(0.0, 0.0)
@@ -247,10 +268,15 @@ class TorcsEnv(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts an episode: a new race in the running TORCS, or a new TORCS if it is gone.
 
-        ``options={"relaunch": True}`` forces a new TORCS process.
+        ``options={"relaunch": True}`` forces a new TORCS process. ``seed`` sets the obstacle
+        placements' seed and counts episodes from it anew; with obstacles, a running TORCS whose
+        race file holds other placements is then started anew (seconds, not milliseconds).
         """
         super().reset(seed=seed)
-        relaunch = bool(options and options.get("relaunch"))
+        if seed is not None:
+            self.set_placement_seed(seed)
+        episode = self.episode_index + 1
+        relaunch = bool(options and options.get("relaunch")) or not self._plans(episode)
         errors: list[str] = []
         for _ in range(3):
             try:
@@ -264,6 +290,7 @@ class TorcsEnv(gym.Env):
                 obs = self._await(
                     lambda o, old=old: bool(o.flags & FLAG_FIRST) and o.episode != old, timeout
                 )
+                self._races_done += 1
                 break
             except TorcsBridgeError as error:
                 errors.append(str(error))
@@ -277,6 +304,7 @@ class TorcsEnv(gym.Env):
             raise TorcsBridgeError(
                 "TORCS could not start an episode 3 times:\n" + "\n---\n".join(errors)
             )
+        self.episode_index = episode
         self._last = obs
         self._episode_over = False
         self.termination_reason = ""
@@ -365,7 +393,29 @@ class TorcsEnv(gym.Env):
         """The running TORCS process (tests kill it to check recovery)."""
         return self._process
 
+    def set_placement_seed(self, seed: int) -> None:
+        """Seeds the obstacle placements; the next episode is episode 0 of ``seed``."""
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+        self.placement_seed, self.episode_index = int(seed), -1
+
+    @property
+    def obstacle_grid(self) -> ObstacleGrid:
+        """Where the current episode's parked cars stand (see :func:`obstacle_grid`)."""
+        return obstacle_grid(
+            replace(self.spec_race, seed=self.placement_seed), max(self.episode_index, 0)
+        )
+
     # -- internals --------------------------------------------------------------------------------
+
+    def _plans(self, episode: int) -> bool:
+        """Whether the running TORCS's next race is episode ``episode`` of the placement seed."""
+        if self._process is None or self._races_planned is None:
+            return True  # nothing runs: the next reset launches anyway
+        if not self.spec_race.obstacles:
+            return True  # every race is the same
+        seed, first, races = self._races_planned
+        return seed == self.placement_seed and first + self._races_done == episode
 
     def _launch(self) -> None:
         if self._process is not None:
@@ -376,9 +426,13 @@ class TorcsEnv(gym.Env):
         self._link.robot = None
         self._link.last_sent = None
         self._last = None
+        episode = self.episode_index + 1
+        spec = replace(self.spec_race, seed=self.placement_seed, first_episode=episode)
+        self._races_planned = (self.placement_seed, episode, spec.races)
+        self._races_done = 0
         self._process = TorcsProcess(
             self.installation,
-            self.spec_race,
+            spec,
             {
                 "HYBRID_TORCS_MODE": "binary",
                 "HYBRID_TORCS_HOST": self._link.host,

@@ -7,8 +7,12 @@ nothing is written to ``~/.torcs``.
 
 Obstacles are extra instances of the ``hybridscr`` robot (indices 1-9) that hold the brake where
 the starting grid puts them: they come first in the driver list, so they stand ahead of the
-driven car, ``obstacle_spacing`` metres apart, alternately on the left and right third of the
-track.
+driven car, on the left and right third of the track. Each race of the file has a starting grid
+of its own (TORCS reads the grid from the section of the race it starts), drawn by
+:func:`obstacle_grid` from ``(seed, episode)``: which side the first car stands on and the gaps
+between the cars, so that envs seeded apart (recording, validation, evaluation) meet different
+placements, the same ones for every agent, and a TORCS process runs many placements without a
+restart. The driven car starts at the same place of the track in every race.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from string import Template
 
+import numpy as np
+
 from hybrid_torchrl.envs.torcs.paths import ROBOT_NAME, TEMPLATE_DIR, TorcsInstallation
 
 DEFAULT_TRACK = "g-track-1"
@@ -29,6 +35,9 @@ MAX_OBSTACLES = 9
 MAX_GRID_LENGTH = 900.0
 """Metres the starting grid may reach back from the start line. TORCS loops forever placing a
 car further back than the track is long; the shortest Debian track (mixed-1) is 1014 m."""
+MIN_OBSTACLE_GAP_SHARE = 0.5
+"""Consecutive cars of a drawn grid stand at least this share of ``obstacle_spacing`` apart along
+the track, so two parked cars never block both sides of the road at once."""
 
 _COLOURS = ((0.1, 0.4, 1.0), (1.0, 0.5, 0.0))  # driven car, parked cars
 
@@ -41,21 +50,30 @@ class RaceSpec:
         track: a TORCS track name (``hybrid-torchrl torcs tracks`` lists them).
         car: the driven car's model, e.g. ``car1-trb1``.
         obstacles: parked cars on the track, 0 to 9.
-        obstacle_spacing: metres between consecutive cars on the grid.
+        obstacle_spacing: mean metres between consecutive cars on the grid.
+        obstacle_jitter: in ``[0, 1)``: each race draws its grid's two gaps (see
+            :func:`obstacle_grid`) uniformly within ``1 +- obstacle_jitter`` of their mean; 0
+            keeps them fixed (the side of the first car is drawn either way).
         obstacle_car: the parked cars' model; defaults to ``car``.
         laps: race length; large so that a race only ends when the client ends it.
         races: races (episodes) per TORCS process before it is started anew.
-        start_distance: metres from the start line to the first car of the grid.
+        start_distance: the least metres from the start line to the first car of the grid.
+        seed: seed of the obstacle placements.
+        first_episode: the episode (counted from the seed) that the file's first race is;
+            race ``k`` (from 0) is episode ``first_episode + k``.
     """
 
     track: str = DEFAULT_TRACK
     car: str = DEFAULT_CAR
     obstacles: int = 0
     obstacle_spacing: float = 80.0
+    obstacle_jitter: float = 0.5
     obstacle_car: str | None = None
     laps: int = 1000
     races: int = 500
     start_distance: float = 25.0
+    seed: int = 0
+    first_episode: int = 0
 
     def validate(self, installation: TorcsInstallation) -> str:
         """Checks every field against the installation; returns the track's category.
@@ -78,17 +96,28 @@ class RaceSpec:
             raise ValueError(
                 f"obstacle_spacing must be > 5 m (a car length), got {self.obstacle_spacing!r}"
             )
+        if not isinstance(self.obstacle_jitter, (int, float)) or not (
+            0.0 <= self.obstacle_jitter < 1.0
+        ):
+            raise ValueError(
+                f"obstacle_jitter must be a number in [0, 1), got {self.obstacle_jitter!r}"
+            )
+        for name in ("seed", "first_episode"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         if not isinstance(self.laps, int) or self.laps < 1:
             raise ValueError(f"laps must be an int >= 1, got {self.laps!r}")
         if not isinstance(self.races, int) or self.races < 1:
             raise ValueError(f"races must be an int >= 1, got {self.races!r}")
         if not self.start_distance >= 0.0:
             raise ValueError(f"start_distance must be >= 0 m, got {self.start_distance!r}")
-        grid = self.start_distance + self.obstacles * self.obstacle_spacing
+        grid = self.driven_car_distance
         if grid > MAX_GRID_LENGTH:
             raise ValueError(
                 f"the grid would reach {grid:.0f} m behind the start line (start_distance + "
-                f"obstacles * obstacle_spacing); at most {MAX_GRID_LENGTH:.0f} m fits every track"
+                "obstacles * obstacle_spacing * (1 + obstacle_jitter)); at most "
+                f"{MAX_GRID_LENGTH:.0f} m fits every track"
             )
         if self.obstacles and _track_fixes_grid(installation.track_xml(self.track)):
             raise ValueError(
@@ -96,6 +125,81 @@ class RaceSpec:
                 "pick another track for obstacles (e.g. g-track-1, forza, e-track-3)"
             )
         return tracks[self.track]
+
+    @property
+    def driven_car_distance(self) -> float:
+        """Metres from the driven car's starting place back to the start line (every race)."""
+        return self.start_distance + self.obstacles * self.obstacle_spacing * (
+            1.0 + self.obstacle_jitter
+        )
+
+
+@dataclass(frozen=True)
+class ObstacleGrid:
+    """One race's starting grid in TORCS's terms (``Starting Grid`` of the race section).
+
+    Car ``i`` of the driver list (the parked cars, then the driven car) stands
+    ``to_start + (i // rows) * column_distance + (i % rows) * column_offset`` metres behind the
+    start line, on the ``pole`` side's third of the track for even ``i`` and the other third for
+    odd ``i`` (TORCS's ``initStartingGrid``).
+    """
+
+    pole: str
+    rows: int
+    to_start: float
+    column_distance: float
+    column_offset: float
+
+    def distances(self, cars: int) -> list[float]:
+        """Metres behind the start line of each of ``cars`` cars, in driver-list order."""
+        return [
+            self.to_start
+            + (i // self.rows) * self.column_distance
+            + (i % self.rows) * self.column_offset
+            for i in range(cars)
+        ]
+
+    def sides(self, cars: int) -> list[str]:
+        """``"left"``/``"right"``: the third of the track each car stands on (one row: centre)."""
+        if self.rows == 1:
+            return ["centre"] * cars
+        other = "right" if self.pole == "left" else "left"
+        return [self.pole if i % 2 == 0 else other for i in range(cars)]
+
+
+def obstacle_grid(spec: RaceSpec, episode: int) -> ObstacleGrid:
+    """The grid of episode ``episode`` of ``spec.seed``: the same for the same pair.
+
+    Draws from a generator seeded by ``(spec.seed, episode)``: the pole side (so the first
+    parked car stands on the left or right third) and the two gaps, ``column_offset`` (next car,
+    other side) around ``obstacle_spacing`` and ``column_distance`` (next car, same side) around
+    twice that, each within ``1 +- obstacle_jitter`` of its mean, redrawn until consecutive cars
+    stand at least :data:`MIN_OBSTACLE_GAP_SHARE` ``* obstacle_spacing`` apart and the driven
+    car is the last. The grid then moves so that the driven car starts
+    :attr:`RaceSpec.driven_car_distance` behind the start line in every race: the parked cars'
+    places on the track and around the car change, the car's own start does not.
+    """
+    if spec.obstacles == 0:
+        return ObstacleGrid("right", 1, spec.start_distance, spec.obstacle_spacing, 0.0)
+    rng = np.random.default_rng([spec.seed, episode])
+    pole = "left" if rng.random() < 0.5 else "right"
+    n, mean, jitter = spec.obstacles, spec.obstacle_spacing, spec.obstacle_jitter
+    least = MIN_OBSTACLE_GAP_SHARE * mean
+    for _ in range(1000):
+        offset, column = rng.uniform(1.0 - jitter, 1.0 + jitter, size=2) * (mean, 2.0 * mean)
+        offset, column = round(float(offset), 3), round(float(column), 3)
+        grid = ObstacleGrid(pole, 2, 0.0, column, offset)
+        places = grid.distances(n + 1)
+        ahead = sorted(places[:-1])
+        gaps = np.diff([*ahead, places[-1]])
+        if places[-1] > ahead[-1] and gaps.min() >= least:
+            break
+    else:  # pragma: no cover - unreachable for jitter < 1 (the mean grid passes)
+        offset, column = mean, 2.0 * mean
+        grid = ObstacleGrid(pole, 2, 0.0, column, offset)
+        places = grid.distances(n + 1)
+    to_start = spec.driven_car_distance - places[-1]
+    return ObstacleGrid(pole, 2, round(to_start, 3), column, offset)
 
 
 def _track_fixes_grid(track_xml: Path) -> bool:
@@ -135,12 +239,37 @@ def robot_xml(installation: TorcsInstallation, car: str, obstacle_car: str) -> s
     )
 
 
+def _race_section(name: str, spec: RaceSpec, grid: ObstacleGrid) -> str:
+    return _render(
+        "race_section.xml",
+        name=name,
+        laps=spec.laps,
+        pole=grid.pole,
+        rows=grid.rows,
+        to_start=grid.to_start,
+        column_distance=grid.column_distance,
+        column_offset=grid.column_offset,
+    )
+
+
 def race_xml(installation: TorcsInstallation, spec: RaceSpec) -> str:
-    """The race file for ``torcs -r``: ``spec.races`` identical races on one track."""
+    """The race file for ``torcs -r``: ``spec.races`` races on one track, race ``k`` with the
+    grid of episode ``spec.first_episode + k`` (:func:`obstacle_grid`); without obstacles one
+    race section serves them all."""
     category = spec.validate(installation)
+    if spec.obstacles:
+        names = [f"Quick Race {k + 1}" for k in range(spec.races)]
+        grids = [obstacle_grid(spec, spec.first_episode + k) for k in range(spec.races)]
+    else:
+        names, grids = ["Quick Race"], [obstacle_grid(spec, 0)]
     races = "\n".join(
-        f'    <section name="{i}">\n      <attstr name="name" val="Quick Race"/>\n    </section>'
+        f'    <section name="{i}">\n'
+        f'      <attstr name="name" val="{names[(i - 1) % len(names)]}"/>\n'
+        "    </section>"
         for i in range(1, spec.races + 1)
+    )
+    sections = "\n\n".join(
+        _race_section(name, spec, grid) for name, grid in zip(names, grids, strict=True)
     )
     # Obstacles first, the driven car last: car i stands (to_start + i * spacing) m back.
     order = [*range(1, spec.obstacles + 1), 0]
@@ -151,8 +280,6 @@ def race_xml(installation: TorcsInstallation, spec: RaceSpec) -> str:
         "    </section>"
         for pos, idx in enumerate(order, start=1)
     )
-    rows = 2 if spec.obstacles else 1
-    spacing = spec.obstacle_spacing
     return _render(
         "race.xml",
         dtd=installation.data_dir / "config" / "params.dtd",
@@ -160,11 +287,8 @@ def race_xml(installation: TorcsInstallation, spec: RaceSpec) -> str:
         category=category,
         obstacles=spec.obstacles,
         races=races,
-        laps=spec.laps,
-        rows=rows,
-        to_start=spec.start_distance,
-        column_distance=rows * spacing,
-        column_offset=spacing,
+        race_sections=sections,
+        first_race=names[0],
         robot=ROBOT_NAME,
         drivers=drivers,
     )

@@ -91,7 +91,9 @@ class TorcsTorchRLEnv(EnvBase):
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _set_seed(self, seed: int | None) -> int | None:
-        # TORCS's physics has no randomness: every episode starts from the same grid slot.
+        # TORCS's physics has no randomness; the seed places the obstacles of each episode.
+        if seed is not None:
+            self.torcs.set_placement_seed(seed)
         return seed
 
     def close(self, *, raise_if_closed: bool = True) -> None:

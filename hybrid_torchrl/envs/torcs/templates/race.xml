@@ -19,29 +19,13 @@
     </section>
   </section>
 
-  <!-- One race per episode: ending a race starts the next one in the same TORCS process. -->
+  <!-- One race per episode: ending a race starts the next one in the same TORCS process. With
+       obstacles each race has a section of its own, with its own starting grid. -->
   <section name="Races">
 $races
   </section>
 
-  <section name="Quick Race">
-    <attnum name="distance" val="0"/>
-    <attstr name="type" val="race"/>
-    <attstr name="starting order" val="drivers list"/>
-    <attstr name="restart" val="yes"/>
-    <attnum name="laps" val="$laps"/>
-    <!-- Car i starts (distance to start + i * spacing) metres behind the start line: the
-         obstacles come first, so they stand ahead of the driven car, alternately left and
-         right when there are two rows. -->
-    <section name="Starting Grid">
-      <attnum name="rows" val="$rows"/>
-      <attnum name="distance to start" val="$to_start"/>
-      <attnum name="distance between columns" val="$column_distance"/>
-      <attnum name="offset within a column" val="$column_offset"/>
-      <attnum name="initial speed" val="0"/>
-      <attnum name="initial height" val="0.2"/>
-    </section>
-  </section>
+$race_sections
 
   <section name="Drivers">
     <attnum name="maximum number" val="40"/>
@@ -61,7 +45,7 @@ $drivers
     </section>
     <section name="3">
       <attstr name="type" val="race config"/>
-      <attstr name="race" val="Quick Race"/>
+      <attstr name="race" val="$first_race"/>
       <section name="Options">
         <section name="1">
           <attstr name="type" val="race length"/>

@@ -31,7 +31,7 @@ runs the loop around it.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -469,16 +469,14 @@ class _GAILLoop(TrainingLoop):
                 normalize_advantage=config.normalize_advantage,
                 **ppo_kwargs,
             )
-            self.policy_optimizer = torch.optim.Adam(
-                self.ppo_loss.parameters(), lr=config.policy_lr
-            )
+            self.policy_optimizer = _adam(self.ppo_loss.parameters(), lr=config.policy_lr)
         self.advantage = GAE(
             gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
         )
         self.disc_loss = MixedGAILLoss(
             self.discriminator, alpha=self.alpha, entropy_coef=config.d_entropy_coef
         )
-        self.disc_optimizer = torch.optim.Adam(self.disc_loss.parameters(), lr=config.d_lr)
+        self.disc_optimizer = _adam(self.disc_loss.parameters(), lr=config.d_lr)
         self.reward = DiscriminatorReward(self.discriminator)
         self.score_hook = ScoreHook()
         self.disc_hook = DiscriminatorAccuracyHook()
@@ -519,7 +517,8 @@ class _GAILLoop(TrainingLoop):
             remaining_frames,
             frames_per_batch=config.frames_per_batch,
         )
-        # the PPO minibatches of one collected batch (TRPO: the value function's, whole ones only)
+        # TRPO's value-function minibatches of one collected batch, whole ones only (PPO indexes
+        # the batch itself)
         trpo = config.policy_update == "trpo"
         self.ppo_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(config.frames_per_batch, device=self.device),
@@ -579,12 +578,15 @@ class _GAILLoop(TrainingLoop):
     def train_policy_ppo(self, data: TensorDictBase) -> dict[str, float]:
         """PPO epochs on the discriminator-rewarded batch; the mean of each loss term."""
         config = self.config
-        self.ppo_buffer.extend(data)
-        minibatches = config.frames_per_batch // config.minibatch_size
-        totals: dict[str, float] = {}
+        size = config.minibatch_size
+        minibatches = config.frames_per_batch // size
+        totals: dict[str, torch.Tensor] = {}
         for _ in range(config.ppo_epochs):
-            for _ in range(minibatches):
-                losses = self.ppo_loss(self.ppo_buffer.sample())
+            # Each epoch visits the batch once in a new order, in whole minibatches (SB3's and
+            # Baselines' minibatching), by plain indexing.
+            order = torch.randperm(data.shape[0], device=data.device)[: minibatches * size]
+            for index in order.split(size):
+                losses = self.ppo_loss(data[index])
                 terms = [k for k in losses.keys() if k.startswith("loss_")]
                 self.policy_optimizer.zero_grad()
                 sum(losses[k] for k in terms).backward()
@@ -593,9 +595,11 @@ class _GAILLoop(TrainingLoop):
                 self.policy_optimizer.step()
                 for k in (*terms, *_PPO_DIAGNOSTICS):
                     if k in losses.keys():
-                        totals[k] = totals.get(k, 0.0) + losses[k].detach().float().mean().item()
+                        value = losses[k].detach().float().mean()
+                        totals[k] = totals[k] + value if k in totals else value
+        # one read of the sums per batch, not one per minibatch
         steps = config.ppo_epochs * minibatches
-        return {f"train/{k}": v / steps for k, v in totals.items()}
+        return {f"train/{k}": v.item() / steps for k, v in totals.items()}
 
     def train_discriminator(self, data: TensorDictBase) -> dict[str, float]:
         """``d_step`` Adam steps: the latest policy pairs against the expert mixture; the
@@ -648,6 +652,12 @@ def load_gail(
     policy = make_gail_policy(env, config.policy_hidden)
     fits = f"an env with observation size {obs_dim} and action size {action_dim}"
     return load_trained(policy, weights, device, fits=fits)
+
+
+def _adam(params: Iterable[torch.nn.Parameter], *, lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel: one pass over all parameters per step instead of a Python loop
+    of per-tensor ops (Adam's update either way, up to rounding)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

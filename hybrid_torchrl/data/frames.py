@@ -55,10 +55,12 @@ def is_shifted(stacks: torch.Tensor, next_stacks: torch.Tensor) -> bool:
 
     Compares bytes (a float ``-0.0`` is not ``0.0`` here), a block of steps at a time against
     the block's windows of frames, so that each input byte is read from memory once and the
-    comparison's temporaries stay in the CPU's cache.
+    comparison's temporaries stay in the CPU's cache. The bytes are compared as the widest
+    unsigned words that divide a frame (8 bytes for Gopher's 84x84 frames): numpy's comparison
+    then does an eighth of the element operations and writes an eighth of the temporary flags.
     """
     length, stack = stacks.shape[:2]
-    now, then = _bytes(stacks), _bytes(next_stacks)
+    now, then = _words(stacks), _words(next_stacks)
     block = max(1, (2 << 20) // max(1, now[0].size))
     for start in range(0, length, block):
         end = min(length, start + block)
@@ -77,6 +79,16 @@ def is_shifted(stacks: torch.Tensor, next_stacks: torch.Tensor) -> bool:
 def _bytes(tensor: torch.Tensor) -> np.ndarray:
     """Returns a tensor's bytes as a uint8 array of the same leading dimensions."""
     return tensor.detach().contiguous().view(torch.uint8).numpy()
+
+
+def _words(tensor: torch.Tensor) -> np.ndarray:
+    """Returns a ``[T, K, *frame]`` tensor's bytes as ``[T, K, n]`` unsigned words, the widest
+    (8, 4, 2 or 1 bytes) that divide a frame's bytes."""
+    data = _bytes(tensor).reshape(*tensor.shape[:2], -1)
+    for width in (np.uint64, np.uint32, np.uint16):
+        if data.shape[-1] % np.dtype(width).itemsize == 0:
+            return data.view(width)
+    return data
 
 
 def _same(first: torch.Tensor, second: torch.Tensor) -> bool:

@@ -12,7 +12,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from functools import partial
 from pathlib import Path
 from types import TracebackType
@@ -101,6 +101,13 @@ def _env_version(env_id: str) -> str | None:
     # Gym-style ids carry their version: "ALE/Gopher-v5" -> "v5".
     match = re.search(r"-(v\d+)$", env_id)
     return match.group(1) if match else None
+
+
+def _write_and_sync(fd: int, pieces: Sequence[tuple[int, memoryview]]) -> None:
+    """Writes each ``(offset, bytes)`` of ``pieces`` to ``fd``, then fsyncs it."""
+    for offset, data in pieces:
+        _write_all(fd, data, offset)
+    os.fsync(fd)
 
 
 def _write_all(fd: int, data: memoryview, offset: int) -> None:
@@ -307,53 +314,63 @@ class DatasetWriter:
         self, checked: Sequence[tuple[dict[tuple[str, ...], torch.Tensor], float]], *, guess: bool
     ) -> bool:
         """Writes and commits ``checked``; returns False (nothing committed) if a guessed frame
-        encoding turned out wrong."""
+        encoding turned out wrong.
+
+        Each data file is written and fsynced by a thread of its own (``pwrite``, ``fsync`` and
+        the hashes release the GIL; the filesystem's journal commits parallel fsyncs together),
+        while this thread checks the frame guess: the episode's cost is then about that of
+        writing its largest file, not the sum of copying, hashing, writing and checking.
+        """
         files = self._meta["files"]
         sizes = list(self._sizes)
         frames_end = list(self._frames_end)
         transitions = self._transitions
         records = np.zeros(len(checked), dtype=self._record_dtype)
-        pending: list[tuple[int, int, Future]] = []  # (episode, file, digest)
+        writes: list[list[tuple[int, memoryview]]] = [[] for _ in files]  # (offset, bytes)
+        hashes: list[tuple[int, int, np.ndarray]] = []  # (episode, file, bytes)
         checks: list[Callable[[], bool]] = []
+        for number, (leaves, episode_return) in enumerate(checked):
+            length = next(iter(leaves.values())).shape[0]
+            chunks = self._chunks(leaves, frames_end, checks if guess else None)
+            slot = 0
+            for position, (entry, chunk) in enumerate(zip(files, chunks, strict=True)):
+                data = memoryview(chunk).cast("B")
+                writes[position].append((sizes[position], data))
+                sizes[position] += len(data)
+                if entry["kind"] == FRAMES:
+                    frames_end[slot] += len(data) // self._row_bytes[position]
+                    slot += 1
+                hashes.append((number, position, chunk))
+            transitions += length
+            records[number]["end"] = transitions
+            if frames_end:
+                records[number]["frames_end"] = frames_end
+            records[number]["return"] = episode_return
         pool = self._executor()
-        failed_file: str | None = None
+        syncs = [
+            pool.submit(_write_and_sync, fd, pieces)
+            for fd, pieces in zip(self._fds, writes, strict=True)
+        ]
         try:
-            for number, (leaves, episode_return) in enumerate(checked):
-                length = next(iter(leaves.values())).shape[0]
-                chunks = self._chunks(leaves, frames_end, checks if guess else None)
-                slot = 0
-                for position, (entry, chunk) in enumerate(zip(files, chunks, strict=True)):
-                    data = memoryview(chunk).cast("B")
-                    failed_file = entry["file"]
-                    _write_all(self._fds[position], data, sizes[position])
-                    sizes[position] += len(data)
-                    if entry["kind"] == FRAMES:
-                        frames_end[slot] += len(data) // self._row_bytes[position]
-                        slot += 1
-                    if chunk.nbytes >= _PARALLEL_HASH_BYTES:
-                        pending.append(
-                            (number, position, pool.submit(digest, chunk, self._algorithm))
-                        )
-                    else:
-                        records[number]["digest"][position] = np.frombuffer(
-                            digest(chunk, self._algorithm), np.uint8
-                        )
-                transitions += length
-                records[number]["end"] = transitions
-                if frames_end:
-                    records[number]["frames_end"] = frames_end
-                records[number]["return"] = episode_return
-            # Parallel fsyncs: the filesystem's journal commits them together.
-            syncs = [
-                (entry["file"], pool.submit(os.fsync, fd))
-                for entry, fd in zip(files, self._fds, strict=True)
-            ]
+            pending = []
+            for number, position, chunk in hashes:
+                if chunk.nbytes >= _PARALLEL_HASH_BYTES:
+                    pending.append((number, position, pool.submit(digest, chunk, self._algorithm)))
+                else:
+                    records[number]["digest"][position] = np.frombuffer(
+                        digest(chunk, self._algorithm), np.uint8
+                    )
             guessed_right = all(check() for check in checks)
-            for name, future in syncs:
-                failed_file = name
-                future.result()
             for number, position, future in pending:
                 records[number]["digest"][position] = np.frombuffer(future.result(), np.uint8)
+        finally:
+            # No write may still be running when the files are cut back or written again.
+            wait(syncs)
+        failed_file: str | None = None
+        try:
+            for entry, future in zip(files, syncs, strict=True):
+                failed_file = entry["file"]
+                future.result()
             if not guessed_right:
                 self._roll_back()
                 return False
@@ -366,8 +383,6 @@ class DatasetWriter:
             # The commit point: before it the episodes do not exist, after it they are complete.
             os.fsync(self._index_fd)
         except OSError as error:
-            for _, _, future in pending:
-                future.cancel()
             self._roll_back()
             raise write_error(self.path, failed_file or "?", error) from error
         self._transitions = transitions

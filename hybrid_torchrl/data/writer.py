@@ -89,6 +89,9 @@ REWARD_KEY = ("next", "reward")
 # next file is written; smaller ones cost less to hash than to hand over.
 _PARALLEL_HASH_BYTES = 1 << 16
 
+# The writer's threads at most: each data file's write and fsync, and the hashes of large chunks.
+_MAX_THREADS = 32
+
 # Files a crashed writer may leave in a folder before its first meta.json exists.
 _WRITER_LEFTOVERS = frozenset({LOCK_FILE, f".{META_FILE}.tmp", INDEX_FILE})
 
@@ -543,7 +546,7 @@ class DatasetWriter:
         # Bytes past the committed lengths are an episode (or a record) never committed.
         for fd, size in zip(self._fds, sizes, strict=True):
             os.ftruncate(fd, size)
-            os.fsync(fd)
+        self._fsync_all(self._fds)
         os.ftruncate(self._index_fd, count * self._record_dtype.itemsize)
         os.fsync(self._index_fd)
         self._count = count
@@ -576,8 +579,15 @@ class DatasetWriter:
 
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=min(32, 2 * len(self._fds) + 2))
+            # Threads start only when every started one is busy: a commit of F files uses about
+            # F writers plus a few hashers.
+            self._pool = ThreadPoolExecutor(max_workers=_MAX_THREADS)
         return self._pool
+
+    def _fsync_all(self, fds: Sequence[int]) -> None:
+        """Fsyncs ``fds`` in parallel: the filesystem's journal commits them together (one by
+        one, each fsync waits for a journal commit of its own)."""
+        list(self._executor().map(os.fsync, fds))
 
     def _fix_layout(self, leaves: Mapping[tuple[str, ...], torch.Tensor]) -> None:
         """Creates the (empty) data files for the layout of the first episode, then records the
@@ -631,10 +641,8 @@ class DatasetWriter:
                 folders.add(file.parent)
                 # A file left by a writer killed before this layout was recorded holds nothing.
                 fds.append(os.open(file, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644))
-            for fd in fds:
-                os.fsync(fd)
-            for folder in sorted(folders, key=lambda p: len(p.parts), reverse=True):
-                fsync_dir(folder)
+            self._fsync_all(fds)
+            list(self._executor().map(fsync_dir, folders))
             write_json_atomic(self.path / META_FILE, meta)
         except OSError as error:
             for fd in fds:

@@ -1,6 +1,6 @@
 r"""hybrid-torchrl's side of the HalfCheetah GAIL benchmark: expert, human proxy, datasets, GAIL.
 
-Stages, all on gymnasium's ``HalfCheetah-v5`` through torchrl's :class:`~torchrl.envs.GymEnv`:
+Stages, all on gymnasium's ``HalfCheetah-v5`` through torchrl's :class:`~torchrl.envs.GymWrapper`:
 
 1. **RL expert**: torchrl DDPG (:func:`hybrid_torchrl.algorithms.ddpg.train_ddpg`: DDPGLoss, a
    torchrl Collector and replay buffer), checkpointed in its folder; its deterministic rollouts
@@ -29,18 +29,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs import (
-    DoubleToFloat,
     EnvBase,
     ExplorationType,
-    GymEnv,
+    GymWrapper,
     InitTracker,
-    TransformedEnv,
     set_exploration_type,
 )
 
@@ -172,10 +171,29 @@ def parse_alphas(values: str | Sequence[float]) -> list[float]:
     return alphas
 
 
+class _Float32Observation(gym.ObservationWrapper):
+    """Float32 observations and observation space (the bounds cast too, so gymnasium does not
+    warn about casting them)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Box(
+            space.low.astype(np.float32), space.high.astype(np.float32), dtype=np.float32
+        )
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return observation.astype(np.float32)
+
+
 def make_env(
     num_envs: int = 1, seed: int = 0, device: str | torch.device = "cpu", *, episode_steps: int
 ) -> EnvBase:
     """``HalfCheetah-v5`` with float32 observations; actions are already in ``[-1, 1]^6``.
+
+    A gymnasium wrapper casts the observation (numpy's float64 -> float32 rounding: the values
+    torchrl's ``DoubleToFloat`` gives), so torchrl steps the env without a transform of its own:
+    a TransformedEnv layer costs more per step than the simulation itself.
 
     Args:
         num_envs: must be 1 (the benchmark runs one env, as imitation's side does).
@@ -185,8 +203,9 @@ def make_env(
     """
     if num_envs != 1:
         raise ValueError(f"the HalfCheetah benchmark runs one env, got num_envs={num_envs}")
-    env = TransformedEnv(
-        GymEnv(ENV_ID, device=device, max_episode_steps=episode_steps), DoubleToFloat()
+    env = GymWrapper(
+        _Float32Observation(gym.make(ENV_ID, max_episode_steps=episode_steps)),
+        device=device,
     )
     env.set_seed(seed)
     return env

@@ -511,11 +511,13 @@ class _GAILLoop(TrainingLoop):
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
-        # The same draws as the actor's TanhNormal, without building a distribution per step.
+        # The same draws as the actor's TanhNormal, without building a distribution per step;
+        # GAE and the scores find episode ends by "done", so no trajectory ids either.
         collector = self.training_collector(
             TanhNormalSampler(self.policy),
             remaining_frames,
             frames_per_batch=config.frames_per_batch,
+            track_traj_ids=False,
         )
         # TRPO's value-function minibatches of one collected batch, whole ones only (PPO indexes
         # the batch itself)

@@ -240,6 +240,7 @@ class TrainingLoop(ABC):
         *,
         frames_per_batch: int,
         init_random_frames: int = 0,
+        track_traj_ids: bool = True,
     ) -> BaseCollector:
         """The collector of ``policy`` on the ``collector`` backend
         (:func:`hybrid_torchrl.collectors.make_collector`).
@@ -253,6 +254,10 @@ class TrainingLoop(ABC):
             remaining_frames: frames to collect.
             frames_per_batch: frames per yielded batch, summed over envs (and workers).
             init_random_frames: frames acted at random before the policy acts.
+            track_traj_ids: whether the batches carry ``("collector", "traj_ids")``. ``False``
+                spares the single-process collector that bookkeeping at every step, for a
+                trainer that reads episode ends from ``done`` alone; torchrl's multi-process and
+                Ray collectors always write the ids.
 
         Raises:
             ValueError: ``num_envs`` is not a multiple of the backend's workers.
@@ -270,6 +275,9 @@ class TrainingLoop(ABC):
                     f"({backend.num_workers}): each worker steps an equal share of the envs"
                 )
             source = partial(recipe.build, recipe.num_envs // backend.num_workers)
+        extra: dict[str, Any] = {}
+        if backend.backend == "single" and not track_traj_ids:
+            extra["track_traj_ids"] = False
         return make_collector(
             source,
             policy,
@@ -284,6 +292,7 @@ class TrainingLoop(ABC):
             # already leaves the env's transforms as they are: the trainer added what the policy
             # reads.)
             trust_policy=True,
+            **extra,
         )
 
     # The skeleton.

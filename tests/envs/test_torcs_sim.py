@@ -5,6 +5,7 @@ These tests fail, not skip, when TORCS is missing: CI installs it through script
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import time
 import warnings
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -33,7 +35,9 @@ from hybrid_torchrl.envs.torcs import (
     make_torcs_env,
     require_torcs,
 )
+from hybrid_torchrl.envs.torcs.drivers import HUMAN_PROXY_PARAMS
 from hybrid_torchrl.envs.torcs.process import TorcsProcess
+from hybrid_torchrl.envs.torcs.race import CAR_OUT_DAMAGE
 
 pytestmark = pytest.mark.torcs
 
@@ -151,7 +155,11 @@ def test_termination_rules(installation):
 
 def test_obstacles_are_parked_ahead_and_hit(installation):
     env = TorcsEnv(
-        obstacles=2, obstacle_spacing=40.0, max_episode_seconds=12.0, offtrack_seconds=None
+        obstacles=2,
+        obstacle_spacing=40.0,
+        obstacle_jitter=0.0,
+        max_episode_seconds=12.0,
+        offtrack_seconds=None,
     )
     try:
         obs, _ = env.reset()
@@ -162,14 +170,69 @@ def test_obstacles_are_parked_ahead_and_hit(installation):
         # 40 and 80 m along the track; straight-line distances are shorter where it bends.
         near, far = np.sort(opponents[seen])
         assert 37.0 < near < 42.0 and 65.0 < far < 82.0
-        # Straight on at full throttle: into the first parked car, which stays put.
+        # At full throttle toward the nearest parked car: into it, and it stays put.
         start = env.raw
         for _ in range(600):
-            _, _, terminated, truncated, info = env.step(np.array([0.0, 1.0]))
+            opponents = obs[FEATURE_SLICES["opponents"]] * 200.0
+            bearing = math.radians(-175.0 + 10.0 * int(np.argmin(opponents)))  # right: > 0
+            obs, _, terminated, truncated, info = env.step(np.array([-bearing / 0.366, 1.0]))
             if info["collisions"] > 0 or terminated or truncated:
                 break
         assert info["collisions"] >= 1 and info["damage"] > 0
+        assert info["obstacle_collisions"] == info["collisions"]  # a parked car, no wall
         assert start["distRaced"] == 0.0 and env.raw["distRaced"] < 45.0  # stopped by the car
+    finally:
+        env.close()
+
+
+def _passes_every_car(env: TorcsEnv, proxy: TorcsHumanProxy) -> tuple[bool, dict]:
+    """One episode of ``proxy`` until it is 10 m past the farthest parked car (or ends);
+    whether it got there without touching one."""
+    obs, info = env.reset()
+    places = env.obstacle_grid.distances(env.spec_race.obstacles + 1)
+    goal = places[-1] - min(places) + 10.0
+    while True:
+        obs, _, terminated, truncated, info = env.step(proxy.act(obs))
+        if info["distance_raced"] > goal or terminated or truncated:
+            break
+    return info["distance_raced"] > goal and info["obstacle_collisions"] == 0, info
+
+
+@pytest.mark.slow
+def test_human_proxy_drives_around_parked_cars(installation):
+    # Six placements of 3 parked cars (the evaluation seed's first episodes): the proxy gets
+    # past all of them untouched in most; the same proxy steering no line around them does not.
+    env = TorcsEnv(obstacles=3, seed=1000, max_episode_seconds=25.0)
+    try:
+        results = {}
+        for name, params in (
+            ("avoids", HUMAN_PROXY_PARAMS),
+            ("drives through", replace(HUMAN_PROXY_PARAMS, avoid_distance=0.0)),
+        ):
+            env.reset(seed=1000)
+            results[name] = [
+                _passes_every_car(env, TorcsHumanProxy(params, seed=k))[0] for k in range(6)
+            ]
+        assert sum(results["avoids"]) >= 5, results
+        assert sum(results["drives through"]) <= 3, results
+    finally:
+        env.close()
+
+
+def test_exhausted_damage_ends_the_episode_without_a_hang(installation):
+    # TORCS stops calling a robot it takes out (damage over its limit) and the client would wait
+    # for nothing; the race file lifts that limit and the env ends the episode itself.
+    env = TorcsEnv(obstacles=3, seed=1000, max_episode_seconds=30.0, step_timeout=5.0)
+    try:
+        for _ in range(8):  # episode 7: this proxy pushes against a parked car until 10,000
+            obs, info = env.reset()
+            proxy = TorcsHumanProxy(seed=env.episode_index)
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(proxy.act(obs))
+                done = terminated or truncated
+        assert info["bridge_error"] == 0.0 and env.restarts == 0
+        assert info["termination_reason"] == "car_out" and info["damage"] >= CAR_OUT_DAMAGE
     finally:
         env.close()
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import re
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -23,11 +24,15 @@ from hybrid_torchrl.envs.torcs.drivers import (  # noqa: E402
     DriverParams,
     TorcsHumanProxy,
     control,
+    passing_line,
+    sight_obstacle,
 )
 from hybrid_torchrl.envs.torcs.env import (  # noqa: E402
     FEATURE_NAMES,
     FEATURE_SLICES,
     OBSERVATION_DIM,
+    OBSTACLE_CONTACT_DISTANCE,
+    is_obstacle_contact,
     paper_features,
 )
 from hybrid_torchrl.envs.torcs.paths import ROBOT_SOURCE_DIR, TorcsInstallation  # noqa: E402
@@ -353,3 +358,90 @@ def test_stale_robot_build_is_refused(monkeypatch, tmp_path):
         paths.robot_source_hash() + "\n1.3.7\n"
     )
     assert paths.require_torcs().lib_dir == lib
+
+
+# ---- parked cars: what the proxy sees, which side it takes, what counts as hitting one ---------
+
+
+def _road(track_pos=0.0, width=15.0, car=None, speed=60.0):
+    """A straight road ``width`` m wide, the car at ``track_pos`` heading along it; ``car``:
+    ``(metres ahead, metres left of the road's centre)`` of a parked car."""
+    f = _features(track_pos=track_pos, speed=speed)
+    angles = np.radians(protocol.DEFAULT_RANGEFINDER_ANGLES)
+    to_left, to_right = (1 - track_pos) * width / 2, (1 + track_pos) * width / 2
+    rays = np.where(
+        angles < 0, to_left / np.abs(np.sin(angles) + 1e-12), to_right / (np.sin(angles) + 1e-12)
+    )
+    f[FEATURE_SLICES["track"]] = np.minimum(np.where(angles == 0, 200.0, rays), 200.0) / 200.0
+    opponents = np.full(36, 200.0)
+    if car is not None:
+        ahead, left = car
+        dx, dy = ahead, track_pos * width / 2 - left  # dy: metres to the right of the car
+        bearing = math.degrees(math.atan2(dy, dx))
+        opponents[int((bearing + 180.0) // 10)] = math.hypot(dx, dy)
+    f[FEATURE_SLICES["opponents"]] = opponents / 200.0
+    return f
+
+
+def test_proxy_sees_where_a_parked_car_stands_and_takes_the_wider_side():
+    p = HUMAN_PROXY_PARAMS
+    # A car 30 m ahead on the left third (2.5 m left of the centre): seen left of the middle.
+    ahead, across, near = sight_obstacle(_road(car=(30.0, 2.5)), p)
+    assert ahead == pytest.approx(math.hypot(30.0, 2.5)) and near == ahead
+    assert 0.2 < across < 0.45  # 1/3 from the left edge, within a sector's width
+    assert passing_line(np.array(across)) < -0.2  # passes on the right
+    ahead, across, _ = sight_obstacle(_road(car=(30.0, -2.5)), p)
+    assert 0.55 < across < 0.8 and passing_line(np.array(across)) > 0.2
+    # Nothing in the cone, or a driver that does not avoid: nothing seen ahead.
+    assert np.isnan(sight_obstacle(_road(), p)[0])
+    assert np.isnan(sight_obstacle(_road(car=(30.0, 2.5)), DriverParams())[0])
+    # Batched: one row per observation.
+    batch = np.stack([_road(car=(30.0, 2.5)), _road()])
+    assert sight_obstacle(batch, p)[0].shape == (2,)
+
+
+def test_proxy_steers_around_a_parked_car_only_when_it_is_close():
+    p = replace(HUMAN_PROXY_PARAMS, steer_noise=0.0, avoid_noise=0.0, reaction_steps=0)
+    proxy = TorcsHumanProxy(p)
+    # Far away: it drives the centre line as without obstacles.
+    far = proxy.act(_road(car=(120.0, 2.5)))
+    assert far[0] == pytest.approx(TorcsHumanProxy(p).act(_road())[0])
+    # Within avoid_distance on the left: it steers right and plans its speed for the car.
+    proxy.reset()
+    near = [proxy.act(_road(car=(d, 2.5)))[0] for d in (38.0, 36.0, 34.0)]
+    assert all(s < -0.05 for s in near) and proxy._line[()] < -0.2
+    assert proxy.act(_road(car=(32.0, 2.5), speed=120.0))[1] < 0  # brakes for it
+    # On the right: it steers left.
+    proxy.reset()
+    assert proxy.act(_road(car=(35.0, -2.5)))[0] > 0.05
+    # A proxy that does not avoid drives on: steering the same with or without the car.
+    plain = TorcsHumanProxy(replace(p, avoid_distance=0.0))
+    assert plain.act(_road(car=(35.0, -2.5)))[0] == pytest.approx(0.0)
+
+
+def test_avoidance_params_are_checked():
+    with pytest.raises(ValueError, match="avoid_distance must be a number >= 0"):
+        DriverParams(avoid_distance=-1.0)
+    with pytest.raises(ValueError, match=r"avoid_distance must be <= 200 m"):
+        DriverParams(avoid_distance=250.0)
+    with pytest.raises(ValueError, match=r"avoid_cone must be a number in \(0, 90\]"):
+        DriverParams(avoid_cone=0.0)
+    with pytest.raises(ValueError, match="avoid_gain must be a number > 0"):
+        DriverParams(avoid_gain=0.0)
+    with pytest.raises(ValueError, match="avoid_noise must be a number >= 0"):
+        DriverParams(avoid_noise=-0.1)
+    assert DriverParams().avoid_distance == 0.0  # the centre-line driver drives through
+    assert HUMAN_PROXY_PARAMS.avoid_distance > 0 and HUMAN_PROXY_PARAMS.avoid_noise > 0
+
+
+def test_obstacle_collision_rule():
+    far, close = np.full(36, 200.0), np.full(36, 200.0)
+    close[18] = 4.6  # nose to tail with a parked car
+    assert is_obstacle_contact(3.0, close)
+    assert not is_obstacle_contact(0.0, close)  # touching without damage is no collision
+    assert not is_obstacle_contact(3.0, far)  # damage with no car near: a wall or kerb
+    edge = np.full(36, 200.0)
+    edge[5] = OBSTACLE_CONTACT_DISTANCE
+    assert not is_obstacle_contact(1.0, edge)
+    edge[5] = OBSTACLE_CONTACT_DISTANCE - 0.01
+    assert is_obstacle_contact(1.0, edge)

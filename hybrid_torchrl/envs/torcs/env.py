@@ -25,8 +25,9 @@ Reward: the distance raced during the step in metres (negative when driving back
 An episode ends (terminated) when the car is off the track (``|trackPos| > 1``) for
 ``offtrack_seconds``, faces backwards (``|angle| > pi/2``) while its distance raced decreases
 for ``reverse_seconds``, makes less than ``stuck_distance`` metres of progress in
-``stuck_seconds``, or is taken out of the race by TORCS (damage, fuel). It is truncated after
-``max_episode_seconds`` of simulated time (60 s, as the paper's recordings).
+``stuck_seconds``, or is out of the race (damage at TORCS's limit of 10,000, or out of fuel).
+It is truncated after ``max_episode_seconds`` of simulated time (60 s, as the paper's
+recordings).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ from hybrid_torchrl.envs.torcs.protocol import (
     encode_action,
 )
 from hybrid_torchrl.envs.torcs.race import (
+    CAR_OUT_DAMAGE,
     DEFAULT_CAR,
     DEFAULT_TRACK,
     ObstacleGrid,
@@ -105,12 +107,18 @@ SCR field sits among them."""
 TERMINATION_REASONS = ("", "off_track", "reversed", "stuck", "car_out")
 """``info["termination_code"]`` indexes this tuple ("" = not terminated)."""
 
+OBSTACLE_CONTACT_DISTANCE = 6.0
+"""Metres (centre to centre, the opponent sensors' measure) within which a damage increase is
+put down to a parked car: ``car1-trb1`` is 4.52 m by 1.94 m, so two touching cars' centres are
+1.9-4.9 m apart, and nothing else stands that close to a car on the track."""
+
 INFO_KEYS = (
     "distance_raced",
     "laps",
     "speed",
     "damage",
     "collisions",
+    "obstacle_collisions",
     "offtrack_events",
     "time",
     "termination_code",
@@ -119,6 +127,16 @@ INFO_KEYS = (
 """Numeric ``info`` entries of every step (``make_torcs_env`` copies them into tensordicts)."""
 
 log = logging.getLogger(__name__)
+
+
+def is_obstacle_contact(damage_gain: float, opponents: np.ndarray) -> bool:
+    """Whether a tick's damage increase came from a parked car: the damage grew while the
+    nearest car the opponent sensors see (metres) is within :data:`OBSTACLE_CONTACT_DISTANCE`.
+
+    ``collisions`` counts every tick whose damage grows (walls, kerbs, cars);
+    ``obstacle_collisions`` counts those of them that this rule puts down to a parked car.
+    """
+    return damage_gain > 0.0 and float(np.min(opponents)) < OBSTACLE_CONTACT_DISTANCE
 
 
 def paper_features(values: np.ndarray) -> np.ndarray:
@@ -493,6 +511,7 @@ class TorcsEnv(gym.Env):
         self._reverse_run = 0
         self._offtrack_events = 0
         self._collisions = 0
+        self._obstacle_collisions = 0
         self._prev_distance = distance
         self._prev_damage = damage
         self._was_off = False
@@ -509,6 +528,8 @@ class TorcsEnv(gym.Env):
         damage = float(values[_DAMAGE])
         if damage > self._prev_damage:
             self._collisions += 1
+            if is_obstacle_contact(damage - self._prev_damage, values[_OPPONENTS]):
+                self._obstacle_collisions += 1
         self._prev_damage = damage
         off = abs(float(values[_TRACK_POS])) > 1.0
         if off and not self._was_off:
@@ -518,7 +539,7 @@ class TorcsEnv(gym.Env):
         backwards = math.cos(float(values[_ANGLE])) < 0.0 and gained < 0.0
         self._reverse_run = self._reverse_run + 1 if backwards else 0
         self._history.append(distance)
-        if obs.flags & FLAG_CAR_OUT:
+        if obs.flags & FLAG_CAR_OUT or damage >= CAR_OUT_DAMAGE:
             return gained, 4
         if self._offtrack_ticks and self._offtrack_run >= self._offtrack_ticks:
             return gained, 1
@@ -541,6 +562,7 @@ class TorcsEnv(gym.Env):
             "speed": values[_SPEED],
             "damage": values[_DAMAGE],
             "collisions": self._collisions,
+            "obstacle_collisions": self._obstacle_collisions,
             "offtrack_events": self._offtrack_events,
             "time": values[_TIME],
             "termination_code": code,
@@ -553,6 +575,7 @@ class TorcsEnv(gym.Env):
 
 _DIST = FIELD_SLICES["distRaced"].start
 _DAMAGE = FIELD_SLICES["damage"].start
+_OPPONENTS = FIELD_SLICES["opponents"]
 _TRACK_POS = FIELD_SLICES["trackPos"].start
 _ANGLE = FIELD_SLICES["angle"].start
 _LAPS = FIELD_SLICES["laps"].start

@@ -35,6 +35,10 @@ MAX_OBSTACLES = 9
 MAX_GRID_LENGTH = 900.0
 """Metres the starting grid may reach back from the start line. TORCS loops forever placing a
 car further back than the track is long; the shortest Debian track (mixed-1) is 1014 m."""
+CAR_OUT_DAMAGE = 10000.0
+"""The damage at which TORCS takes a car out of a race by default; the env ends an episode there
+(``car_out``) and the race file sets TORCS's own limit far above it (see race_section.xml)."""
+_TORCS_MAX_DAMAGE = 1_000_000_000
 MIN_OBSTACLE_GAP_SHARE = 0.5
 """Consecutive cars of a drawn grid stand at least this share of ``obstacle_spacing`` apart along
 the track, so two parked cars never block both sides of the road at once."""
@@ -244,6 +248,7 @@ def _race_section(name: str, spec: RaceSpec, grid: ObstacleGrid) -> str:
         "race_section.xml",
         name=name,
         laps=spec.laps,
+        max_damage=_TORCS_MAX_DAMAGE,
         pole=grid.pole,
         rows=grid.rows,
         to_start=grid.to_start,

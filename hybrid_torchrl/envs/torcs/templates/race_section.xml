@@ -4,6 +4,10 @@
     <attstr name="starting order" val="drivers list"/>
     <attstr name="restart" val="yes"/>
     <attnum name="laps" val="$laps"/>
+    <!-- TORCS takes a car out at this damage and then stops calling its robot, so the client
+         would wait for an observation that never comes: the env ends the episode at TORCS's
+         usual limit itself (CAR_OUT_DAMAGE) and TORCS never takes the car out. -->
+    <attnum name="maximum dammage" val="$max_damage"/>
     <!-- Car i starts (distance to start + (i // rows) * distance between columns + (i % rows) *
          offset within a column) metres behind the start line: the obstacles come first, so
          they stand ahead of the driven car, on the pole side's third for even i and on the

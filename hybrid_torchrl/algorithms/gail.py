@@ -57,7 +57,7 @@ from hybrid_torchrl.algorithms.common import (
     write_config,
 )
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
-from hybrid_torchrl.collectors import CollectorConfig
+from hybrid_torchrl.collectors import CollectorConfig, EpisodeRewardSum
 from hybrid_torchrl.data import DatasetView, ExpertDataset
 from hybrid_torchrl.modules import (
     TanhNormalSampler,
@@ -75,6 +75,7 @@ _OBS_KEY = "observation"
 _ACTION_KEY = "action"
 _PAIR_KEYS = (_OBS_KEY, _ACTION_KEY)
 _ENV_REWARD_KEY = ("next", "env_reward")
+_EPISODE_REWARD_KEY = ("next", "episode_reward")
 # ClipPPOLoss outputs that are not losses but tell whether the policy steps stay small.
 _PPO_DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 # TRPOLoss.policy_step's diagnostics that the trainer logs.
@@ -417,14 +418,19 @@ class _GAILLoop(TrainingLoop):
         config, device = self.config, self.device
         torch.manual_seed(self.seed + self.frames_done)
 
-        # env, experts
+        # env, experts. In one process the episode sums are taken per batch (EpisodeRewardSum),
+        # sparing every env step a RewardSum layer; other backends' batches may interleave
+        # workers, so their envs keep RewardSum.
+        single = (self.backend or CollectorConfig()).backend == "single"
         env = self.open_env(
             self.make_env,
             num_envs=config.num_envs,
             seed=self.seed + self.frames_done,
             device=device,
-            wrap=partial(with_training_transforms, init_tracker=False),
+            wrap=_as_is if single else partial(with_training_transforms, init_tracker=False),
         )
+        writes_sums = _EPISODE_REWARD_KEY[-1] in env.observation_spec.keys(True, True)
+        self.episode_sums = None if writes_sums or not single else EpisodeRewardSum()
         obs_dim, action_dim = check_continuous_env(env)
         experts = self.experts
         _check_expert(experts.get("rl_expert"), "rl_expert", ("rl_expert",), obs_dim, action_dim)
@@ -534,6 +540,8 @@ class _GAILLoop(TrainingLoop):
         # Not the collector's postproc: torchrl applies that to the collector's reused buffer,
         # where the first batch's ("next", "env_reward") would survive and DiscriminatorReward,
         # which keeps an existing env reward, would never renew it.
+        if self.episode_sums is not None:
+            batch = self.episode_sums(batch)  # of the env's reward, before the discriminator's
         batch = self.reward(batch.exclude(_ENV_REWARD_KEY))
         with torch.no_grad():
             self.advantage(batch)
@@ -654,6 +662,10 @@ def load_gail(
     policy = make_gail_policy(env, config.policy_hidden)
     fits = f"an env with observation size {obs_dim} and action size {action_dim}"
     return load_trained(policy, weights, device, fits=fits)
+
+
+def _as_is(env: EnvBase) -> EnvBase:
+    return env
 
 
 def _adam(params: Iterable[torch.nn.Parameter], *, lr: float) -> torch.optim.Adam:

@@ -1,4 +1,5 @@
-"""Collector factories next to ``torchrl.collectors``: single process, multiprocess and Ray."""
+"""Collector factories next to ``torchrl.collectors`` (single process, multiprocess and Ray) and
+what a trainer does to each collected batch."""
 
 from __future__ import annotations
 
@@ -8,5 +9,6 @@ from hybrid_torchrl.collectors.factory import (
     make_collector,
     resolve_device,
 )
+from hybrid_torchrl.collectors.postprocs import EpisodeRewardSum
 
-__all__ = ["BACKENDS", "CollectorConfig", "make_collector", "resolve_device"]
+__all__ = ["BACKENDS", "CollectorConfig", "EpisodeRewardSum", "make_collector", "resolve_device"]

@@ -111,9 +111,10 @@ class ExpertDataset:
         last record of the episode index and the size of every file are checked before anything
         is mapped (a memory map of a short file would silently extend it with zeros). With
         ``verify`` (the default) every index record and every byte is hashed and compared with
-        the recorded BLAKE2b checksums, reading the whole dataset once at disk speed: for a large
-        dataset opened often, pass ``verify=False`` and run ``hybrid-torchrl dataset validate
-        PATH`` (or :meth:`validate`) once instead. No file is ever written or modified.
+        the recorded checksums (BLAKE3, or BLAKE2b in datasets written before BLAKE3: the
+        algorithm ``meta.json`` names), reading the whole dataset once: for a large dataset opened
+        often, pass ``verify=False`` and run ``hybrid-torchrl dataset validate PATH`` (or
+        :meth:`validate`) once instead. No file is ever written or modified.
 
         Bytes past the committed length of a file (an episode whose commit was cut short by a
         kill) are ignored. A schema 1 dataset opens too, read-only (``dataset upgrade`` converts

@@ -2,9 +2,13 @@
 
 * :func:`episode_stats`: distance raced, laps completed, mean speed (km/h), collisions (the env's
   counter of simulator ticks at which the car's damage rose: a car pushing against an obstacle
-  counts every tick) and off-track events (times the car left the track, ``|trackPos| > 1``),
-  read from the env's per-step info entries; a person's recording (``play torcs --record``) has
-  none, and its figures come from the rewards and the observation (laps and collisions empty).
+  counts every tick), obstacle collisions (those of them with a parked car within
+  :data:`~hybrid_torchrl.envs.torcs.env.OBSTACLE_CONTACT_DISTANCE`, see
+  :func:`~hybrid_torchrl.envs.torcs.env.is_obstacle_contact`) and off-track events (times the car
+  left the track, ``|trackPos| > 1``), read from the env's per-step info entries; a person's
+  recording (``play torcs --record``) has none, and its figures come from the rewards and the
+  observation (laps and collisions empty; obstacle collisions also empty for rollouts recorded
+  before the env counted them).
 * :func:`human_likeness`: action MSE and Gaussian log-likelihood on held-out human(-proxy)
   states; :func:`driving_row` adds the 1-D Wasserstein distances of the per-step speed and
   steering to the human(-proxy) recordings and the judge's figure.
@@ -47,6 +51,7 @@ COLUMNS = (
     "laps_mean",
     "speed_mean",
     "collisions_mean",
+    "obstacle_collisions_mean",
     "offtrack_mean",
     "action_mse",
     "action_loglik",
@@ -80,14 +85,16 @@ def step_speeds(td: TensorDictBase) -> torch.Tensor:
 
 
 def episode_stats(dataset: ExpertDataset) -> list[dict[str, float | None]]:
-    """Distance, laps, mean speed, collisions and off-track events of each episode.
+    """Distance, laps, mean speed, collisions (all and with obstacles) and off-track events of
+    each episode.
 
     Args:
         dataset: rollouts or recordings through the TORCS env (info entries at
             ``("next", <name>)``), or a person's recording (observations only).
 
     Returns:
-        One dict per episode; ``laps`` and ``collisions`` are ``None`` without info entries.
+        One dict per episode; ``laps``, ``collisions`` and ``obstacle_collisions`` are ``None``
+        without info entries.
     """
     td = dataset.td
     info = _has(td, ("next", "distance_raced"))
@@ -99,11 +106,16 @@ def episode_stats(dataset: ExpertDataset) -> list[dict[str, float | None]]:
             distance = float(episode.get(("next", "distance_raced"))[last])
             laps = float(episode.get(("next", "laps"))[last])
             collisions = float(episode.get(("next", "collisions"))[last])
+            obstacle = (
+                float(episode.get(("next", "obstacle_collisions"))[last])
+                if _has(episode, ("next", "obstacle_collisions"))
+                else None
+            )
             offtrack = float(episode.get(("next", "offtrack_events"))[last])
         else:
             # The reward is the distance raced during the step.
             distance = float(episode.get(("next", "reward")).double().sum())
-            laps = collisions = None
+            laps = collisions = obstacle = None
             position = episode.get(("next", "observation"))[..., _TRACK_POS].abs() > 1.0
             entered = position[1:] & ~position[:-1]
             offtrack = float(int(position[0]) + int(entered.sum()))
@@ -113,6 +125,7 @@ def episode_stats(dataset: ExpertDataset) -> list[dict[str, float | None]]:
                 "laps": laps,
                 "speed": float(step_speeds(episode).mean()),
                 "collisions": collisions,
+                "obstacle_collisions": obstacle,
                 "offtrack": offtrack,
             }
         )
@@ -196,6 +209,7 @@ def driving_row(
         "laps_mean": _mean([s["laps"] for s in stats]),
         "speed_mean": statistics.fmean(s["speed"] for s in stats),
         "collisions_mean": _mean([s["collisions"] for s in stats]),
+        "obstacle_collisions_mean": _mean([s["obstacle_collisions"] for s in stats]),
         "offtrack_mean": statistics.fmean(s["offtrack"] for s in stats),
         "action_mse": None,
         "action_loglik": None,

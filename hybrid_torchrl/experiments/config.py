@@ -228,9 +228,13 @@ class TorcsEnvConfig:
     name: str = "torcs"
     track: str = "g-track-1"
     car: str = "car1-trb1"
-    obstacles: int = 0
-    """Parked cars standing on the track ahead of the car (0-9)."""
+    obstacles: int = 3
+    """Parked cars standing on the track ahead of the car (0-9), placed anew each episode from
+    the env's seed (:func:`~hybrid_torchrl.envs.torcs.race.obstacle_grid`)."""
     obstacle_spacing: float = 80.0
+    """Mean metres between consecutive parked cars."""
+    obstacle_jitter: float = 0.5
+    """How far each episode's gaps may stray from their mean, in ``[0, 1)``."""
     max_episode_seconds: float = 60.0
     """Simulated seconds per episode while recording and training (the paper's 60 s)."""
     action_repeat: int = 1
@@ -245,6 +249,8 @@ class TorcsEnvConfig:
             raise ValueError(f"env.name must be 'torcs' for this schema, got {self.name!r}")
         if isinstance(self.obstacles, bool) or not 0 <= self.obstacles <= 9:
             raise ValueError(f"env.obstacles must be an int in [0, 9], got {self.obstacles!r}")
+        if not 0.0 <= self.obstacle_jitter < 1.0:
+            raise ValueError(f"env.obstacle_jitter must be in [0, 1), got {self.obstacle_jitter!r}")
         if not self.max_episode_seconds > 0:
             raise ValueError(f"env.max_episode_seconds must be > 0, got {self.max_episode_seconds}")
         if self.action_repeat < 1:

@@ -352,10 +352,27 @@ def _torcs() -> tuple[PaperSetting, ...]:
         ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(
-            "env.obstacles",
+            "obstacles",
             "Obstacles (section IV-C: stationary bots)",
             "stationary bots",
-            source="parked cars; the paper does not say how many",
+            fixed=lambda config: "stationary bots" if config.env.obstacles > 0 else "none",
+        ),
+        PaperSetting(
+            "env.obstacles",
+            "Parked cars on the track",
+            NOT_STATED,
+            source="3 parked cars (robots holding the brake) ahead of the car, on the left and "
+            "right thirds of the track",
+            source_value=3,
+        ),
+        PaperSetting(
+            "env.obstacle_jitter",
+            "Where the parked cars stand",
+            NOT_STATED,
+            source="drawn per episode from the env's seed: which side the first car stands on, "
+            "gaps within 1 +- 0.5 of 80 and 160 m; recording, validation and evaluation seeds "
+            "apart, so evaluation episodes are none of the recorded ones",
+            source_value=0.5,
         ),
         PaperSetting(
             "env.max_episode_seconds", "Demonstration episode length (section IV-C)", 60.0

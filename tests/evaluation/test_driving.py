@@ -42,6 +42,7 @@ def torcs_episode(
         td["next", "laps"] = torch.zeros(steps, dtype=torch.float64)
         td["next", "speed"] = torch.full((steps,), 50.0, dtype=torch.float64)
         td["next", "collisions"] = torch.full((steps,), 3.0, dtype=torch.float64)
+        td["next", "obstacle_collisions"] = torch.full((steps,), 2.0, dtype=torch.float64)
         td["next", "offtrack_events"] = torch.full((steps,), 1.0, dtype=torch.float64)
     return td
 
@@ -51,8 +52,21 @@ def test_episode_stats_from_info_entries_and_from_observations_only(tmp_path):
         writer.add_episode(torcs_episode(10, info=True))
     stats = episode_stats(ExpertDataset.open(tmp_path / "agent"))
     assert stats == [
-        {"distance": 20.0, "laps": 0.0, "speed": 50.0, "collisions": 3.0, "offtrack": 1.0}
+        {
+            "distance": 20.0,
+            "laps": 0.0,
+            "speed": 50.0,
+            "collisions": 3.0,
+            "obstacle_collisions": 2.0,
+            "offtrack": 1.0,
+        }
     ]
+    # Rollouts recorded before the env counted obstacle collisions: that figure is empty.
+    older = torcs_episode(10, info=True).exclude(("next", "obstacle_collisions"))
+    with ExpertDataset.writer(tmp_path / "older", source="agent", env_id=ENV_ID) as writer:
+        writer.add_episode(older)
+    (stats,) = episode_stats(ExpertDataset.open(tmp_path / "older"))
+    assert stats["obstacle_collisions"] is None and stats["collisions"] == 3.0
     # Recordings of `play torcs` hold observations and rewards only (no info entries).
     with ExpertDataset.writer(tmp_path / "observed", source="human_proxy", env_id=ENV_ID) as writer:
         writer.add_episode(torcs_episode(10, offtrack_at=(2, 3, 7)))
@@ -60,6 +74,7 @@ def test_episode_stats_from_info_entries_and_from_observations_only(tmp_path):
     stats = episode_stats(ExpertDataset.open(tmp_path / "observed"))
     assert stats[0]["distance"] == 10.0 and stats[1]["distance"] == 4.0
     assert stats[0]["laps"] is None and stats[0]["collisions"] is None
+    assert stats[0]["obstacle_collisions"] is None
     assert stats[0]["offtrack"] == 2.0  # steps 2-3 are one excursion, step 7 another
     # speeds of the next observations: 37 ... 46 km/h
     assert stats[0]["speed"] == pytest.approx(sum(range(37, 47)) / 10, rel=1e-5)

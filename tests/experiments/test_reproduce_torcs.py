@@ -19,7 +19,7 @@ import pytest
 
 from hybrid_torchrl.cli import main
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.envs.torcs import ENV_ID
+from hybrid_torchrl.envs.torcs import ENV_ID, FEATURE_SLICES
 from hybrid_torchrl.evaluation.driving import COLUMNS
 from hybrid_torchrl.evaluation.human_likeness import LIKENESS_COLUMNS
 from hybrid_torchrl.evaluation.metrics import distribution_distance
@@ -105,13 +105,25 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
         assert rollouts.num_episodes == int(row["episodes"]) == 2
         finals = {
             name: [float(rollouts.td["next", name][end - 1]) for _, end in rollouts.episodes]
-            for name in ("distance_raced", "laps", "collisions", "offtrack_events")
+            for name in (
+                "distance_raced",
+                "laps",
+                "collisions",
+                "obstacle_collisions",
+                "offtrack_events",
+            )
         }
         assert float(row["distance_mean"]) == pytest.approx(
             sum(finals["distance_raced"]) / 2, rel=1e-3, abs=1e-3
         )
         assert float(row["laps_mean"]) == sum(finals["laps"]) / 2 == 0.0  # no lap of 2 km
         assert float(row["collisions_mean"]) == pytest.approx(sum(finals["collisions"]) / 2)
+        assert float(row["obstacle_collisions_mean"]) == pytest.approx(
+            sum(finals["obstacle_collisions"]) / 2
+        )
+        assert all(
+            o <= c for o, c in zip(finals["obstacle_collisions"], finals["collisions"], strict=True)
+        )
         assert float(row["offtrack_mean"]) == pytest.approx(sum(finals["offtrack_events"]) / 2)
         speeds = rollouts.td["next", "speed"].double()
         per_episode = [speeds[s:e].mean().item() for s, e in rollouts.episodes]
@@ -135,6 +147,22 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
         else:
             assert row["identified_as_human_pct"] == "", agent
     assert float(rows["human_proxy"]["distance_mean"]) > 50.0  # the proxy drives off the grid
+
+    # Evaluation is not in-sample. The parked cars stand elsewhere in every episode, drawn from
+    # its env's seed, and an episode's first observation shows where: the recorded episodes all
+    # differ (so none that the judge holds out is one it trained on), every agent is evaluated
+    # on the same placements, and none of them is a recorded episode's.
+    def placements(path: Path) -> list[tuple[float, ...]]:
+        data = ExpertDataset.open(path)
+        first = data.td["observation"][[start for start, _ in data.episodes]]
+        return [tuple(row.tolist()) for row in first[:, FEATURE_SLICES["opponents"]]]
+
+    recorded = {name: placements(run / "data" / name) for name in ("human_proxy", "rl_expert")}
+    for name, seen in recorded.items():
+        assert len(set(seen)) == len(seen) and all(min(p) < 1.0 for p in seen), name
+    evaluated_on = {agent: placements(run / "rollouts" / agent) for agent in AGENTS}
+    assert len({tuple(p) for p in evaluated_on.values()}) == 1, evaluated_on
+    assert not set(evaluated_on["ddpg"]) & {p for seen in recorded.values() for p in seen}
     assert rows["human_proxy"]["action_mse"] == "" and rows["ddpg"]["action_loglik"] == ""
     for agent in ("ddpg", "gail", "hybrid"):
         assert math.isfinite(float(rows[agent]["action_mse"]))

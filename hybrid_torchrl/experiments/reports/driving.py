@@ -15,6 +15,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 
 from hybrid_torchrl.data import ExpertDataset
+from hybrid_torchrl.envs.torcs.env import OBSTACLE_CONTACT_DISTANCE
 from hybrid_torchrl.evaluation.driving import COLUMNS, driving_row, step_speeds
 from hybrid_torchrl.evaluation.run_judge import RunJudge
 from hybrid_torchrl.experiments.reports.common import (
@@ -36,6 +37,7 @@ DRIVING_HEADER = (
     "Laps",
     "Mean speed (km/h)",
     "Collisions",
+    "Obstacle collisions",
     "Off-track events",
 )
 LIKENESS_HEADER = (
@@ -90,20 +92,23 @@ class DrivingReport:
         return [
             "## Driving",
             "",
-            *markdown_table(rows, COLUMNS[:8], DRIVING_HEADER),
+            *markdown_table(rows, COLUMNS[:9], DRIVING_HEADER),
             "",
             f"{evaluation.episodes} evaluation episodes per agent of at most "
             f"{evaluation.max_episode_seconds:g} s simulated on `{env.track}` with "
             f"{env.obstacles} parked car(s); GAIL and the hybrid "
             + ("sample their actions" if sampling else "take tanh(loc)")
             + ", DDPG drives its deterministic actor (TORCS has no randomness of its own, so its "
-            "episodes can repeat exactly). Collisions: simulator ticks at which the car's damage "
-            "rose (pushing against a parked car counts every tick); off-track events: times the "
-            "car left the track.",
+            "episodes can repeat exactly); the parked cars stand elsewhere in each episode, drawn "
+            "from the evaluation seed, the same places for every agent and none of them a "
+            "recorded episode's. Collisions: simulator ticks at which the car's damage rose "
+            "(pushing against a parked car counts every tick); obstacle collisions: those of them "
+            f"with a parked car within {OBSTACLE_CONTACT_DISTANCE:g} m (centre to centre, as the "
+            "opponent sensors measure); off-track events: times the car left the track.",
             "",
             "## Human-likeness",
             "",
-            *markdown_table(rows, ("agent", *COLUMNS[8:12]), LIKENESS_HEADER),
+            *markdown_table(rows, ("agent", *COLUMNS[9:13]), LIKENESS_HEADER),
             "",
             f"- action MSE and log-likelihood on {len(human_test)} held-out `{human_label}` "
             f"transitions ({config.data.human_test_fraction:g} of the recording, never trained "
@@ -113,8 +118,14 @@ class DrivingReport:
             f"- speed and steering W1: Wasserstein distances between each agent's per-step speed "
             f"and steering in its evaluation episodes and those of `data/{human_label}` (the "
             f"`{human_label}` row measures its own rollouts against its recording)",
-            "- TORCS and the DDPG actor are deterministic: the teacher's recorded episodes repeat "
-            "one trajectory, so the judge's machine side shows it one way of driving",
+            (
+                "- TORCS and the DDPG actor are deterministic: the teacher's recorded episodes "
+                "differ by where the parked cars stand, which each episode draws from its seed"
+                if env.obstacles
+                else "- TORCS and the DDPG actor are deterministic: the teacher's recorded "
+                "episodes repeat one trajectory, so the judge's machine side shows it one way of "
+                "driving"
+            ),
         ]
 
     def settings(self, run: Run) -> list[str]:
@@ -126,7 +137,9 @@ class DrivingReport:
             policy_step = f"policy lr {gail.policy_lr}"
         return [
             f"- env: `{env.track}`, car `{env.car}`, {env.obstacles} parked car(s) "
-            f"{env.obstacle_spacing:g} m apart, {env.max_episode_seconds:g} s training episodes, "
+            f"{env.obstacle_spacing:g} m apart on average (gaps within ±"
+            f"{env.obstacle_jitter:g} of it, sides and gaps drawn per episode from the seed), "
+            f"{env.max_episode_seconds:g} s training episodes, "
             f"{env.action_repeat} tick(s) per step",
             f"- demonstrations: {config.data.human_episodes} `{human_label}` episodes (if "
             f"recorded here), {config.data.rl_expert_episodes} `rl_expert` episodes of the DDPG "

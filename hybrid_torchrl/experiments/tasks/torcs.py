@@ -26,7 +26,7 @@ from hybrid_torchrl.experiments.methods import ContinuousMethod
 from hybrid_torchrl.experiments.reports import DrivingReport
 from hybrid_torchrl.experiments.run import Task
 
-_RACE_KEYS = ("track", "car", "obstacles")
+_RACE_KEYS = ("track", "car", "obstacles", "obstacle_spacing", "obstacle_jitter")
 
 
 def _one_env(device: str, seconds: float, options: dict[str, Any]) -> EnvBase:
@@ -71,6 +71,7 @@ def torcs_task(config: Any) -> Task:
         car=env.car,
         obstacles=env.obstacles,
         obstacle_spacing=env.obstacle_spacing,
+        obstacle_jitter=env.obstacle_jitter,
     ).validate(require_torcs())
     known = {f.name for f in fields(HUMAN_PROXY_PARAMS)}
     unknown = sorted(set(config.human_proxy) - known)
@@ -82,6 +83,7 @@ def torcs_task(config: Any) -> Task:
         "car": env.car,
         "obstacles": env.obstacles,
         "obstacle_spacing": env.obstacle_spacing,
+        "obstacle_jitter": env.obstacle_jitter,
         "action_repeat": env.action_repeat,
         "offtrack_seconds": env.offtrack_seconds,
         "reverse_seconds": env.reverse_seconds,

@@ -1,11 +1,16 @@
 # TORCS (paper IV-C, Tables III and IV). Profiles override what differs; any value can be
-# overridden on the command line: hybrid-torchrl reproduce torcs env.obstacles=3 ddpg.actor_lr=1e-4
+# overridden on the command line: hybrid-torchrl reproduce torcs env.obstacles=5 ddpg.actor_lr=1e-4
 env:
   name: torcs
   track: g-track-1      # `hybrid-torchrl torcs tracks` lists the installed ones
   car: car1-trb1
-  obstacles: 0          # parked cars ahead on the track (0-9); the paper parks stationary bots (IV-C)
-  obstacle_spacing: 80.0
+  # Parked cars ahead on the track (0-9): the paper built the experiment around stationary bots
+  # "to simulate a situation where the human decision factor would stand out more" (IV-C), and
+  # the human proxy drives around them. Each episode parks them elsewhere, drawn from the env's
+  # seed, so evaluation episodes are none of the recorded ones and the same for every agent.
+  obstacles: 3
+  obstacle_spacing: 80.0  # mean metres between consecutive cars
+  obstacle_jitter: 0.5    # each gap drawn within 1 +- 0.5 of its mean
   max_episode_seconds: 60.0   # the paper's recordings: 60-s episodes
   action_repeat: 1      # simulator ticks (~0.021 s) per agent step
   offtrack_seconds: 0.5 # null: never end an episode for leaving the track
@@ -94,5 +99,4 @@ resources:              # what a seed asks of a Ray cluster (--seeds ... --backe
   cpus: 1
   gpus: 0
 # Why each value departs from the paper (the report's deviations table shows them):
-paper_departures:
-  env.obstacles: "no parked cars unless env.obstacles is set: the human proxy does not steer around them yet"
+paper_departures: {}

@@ -319,10 +319,10 @@ class DatasetWriter:
         """Writes and commits ``checked``; returns False (nothing committed) if a guessed frame
         encoding turned out wrong.
 
-        Each data file is written and fsynced by a thread of its own (``pwrite``, ``fsync`` and
-        the hashes release the GIL; the filesystem's journal commits parallel fsyncs together),
-        while this thread checks the frame guess: the episode's cost is then about that of
-        writing its largest file, not the sum of copying, hashing, writing and checking.
+        Each data file is written and fsynced by a thread of its own, the largest first
+        (``pwrite``, ``fsync`` and the hashes release the GIL; the filesystem's journal commits
+        parallel fsyncs together), while this thread hashes and checks the frame guess: with a
+        core to spare the check and the hashes overlap the writes instead of adding to them.
         """
         files = self._meta["files"]
         sizes = list(self._sizes)
@@ -350,10 +350,9 @@ class DatasetWriter:
                 records[number]["frames_end"] = frames_end
             records[number]["return"] = episode_return
         pool = self._executor()
-        syncs = [
-            pool.submit(_write_and_sync, fd, pieces)
-            for fd, pieces in zip(self._fds, writes, strict=True)
-        ]
+        largest_first = sorted(range(len(files)), key=lambda p: sizes[p] - self._sizes[p])[::-1]
+        futures = {p: pool.submit(_write_and_sync, self._fds[p], writes[p]) for p in largest_first}
+        syncs = [futures[position] for position in range(len(files))]
         try:
             pending = []
             for number, position, chunk in hashes:

@@ -26,7 +26,11 @@ logger:
   backend: csv          # csv | tensorboard | wandb
 human_proxy: {}         # DriverParams changes, e.g. +human_proxy.reaction_steps=3
 data:
-  human_episodes: 220   # the paper: 220 episodes of 60 s
+  # The paper: 220 episodes of 60 s, "totaling 792,000 transitions". At one robot tick per step
+  # (about 0.0211 s of simulated time here) 220 x 60 s make about 625,000 transitions; 792,000
+  # would need 3,600 steps per episode (1/60 s per step, or 76-s episodes). This config reads
+  # the episode count and length as given and records what the simulator's tick makes of them.
+  human_episodes: 220
   rl_expert_episodes: 220
   record_envs: 1
   human_test_fraction: 0.1

@@ -292,7 +292,8 @@ def main(argv: list[str] | None = None) -> None:
         note(
             f"{frame_episodes} frame episodes x {frame_length} steps: {logical / MB:.1f} MB of "
             f"transitions, {on_disk / MB:.1f} MB on disk; the writer takes them in at "
-            f"{logical / writer_seconds / MB:.0f} MB/s of transitions"
+            f"{logical / writer_seconds / MB:.0f} MB/s of transitions; checksums "
+            f"{ExpertDataset.open(written, verify=False).metadata['checksum_algorithm']}"
         )
         figures.append(
             figure(

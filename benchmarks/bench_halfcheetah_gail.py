@@ -76,6 +76,8 @@ IMITATION_SCRIPT = Path(__file__).resolve().parent / "halfcheetah" / "imitation_
 PUBLISHED = 0.963
 """imitation's published GAIL normalised score on seals/HalfCheetah-v1 (its benchmark table)."""
 SOURCES = ("rl_expert", "human_proxy")
+PARTNER = {0.0: "human_proxy", 1.0: "rl_expert"}
+"""The imitation run on the same demonstrations as ours at that alpha."""
 QUICK = {
     "expert_steps": 400,
     "expert_warmup": 300,
@@ -259,11 +261,10 @@ def task_order(alphas: list[float], sources: list[str]) -> list[tuple[str, Any]]
     Returns:
         ``("ours", alpha)`` and ``("imitation", source)`` items.
     """
-    partner = {0.0: "human_proxy", 1.0: "rl_expert"}
     pairs: list[tuple[str, Any]] = []
     alone: list[tuple[str, Any]] = []
     for alpha in alphas:
-        source = partner.get(alpha)
+        source = PARTNER.get(alpha)
         if source in sources:
             pairs += [("ours", alpha), ("imitation", source)]
         else:
@@ -528,6 +529,13 @@ def _run(
                     score(f"imitation_{source}"),
                 )
             )
+            if "cpu_seconds" in base_run:
+                ours_ms = 1000 * result["cpu_seconds"] / result["steps"]
+                theirs_ms = 1000 * base_run["cpu_seconds"] / base_run["steps"]
+                note(
+                    f"alpha {alpha:g} against {base}: {ours_ms:.3f} ms of CPU per env step, "
+                    f"imitation {theirs_ms:.3f} (ratio {ours_ms / theirs_ms:.3f}, lower is better)"
+                )
             for metric, key in (("gail_seconds", "seconds"), ("gail_cpu_seconds", "cpu_seconds")):
                 if key in base_run:
                     figures.append(
@@ -558,6 +566,27 @@ def _run(
                     score("human_proxy"),
                 )
             )
+            if python is None and PARTNER.get(alpha) in sources:
+                # The CPU-time ratio against imitation is the benchmark's headline: its row stays
+                # in the table, with no baseline, saying why.
+                missing = f"imitation_gail_{PARTNER[alpha]}_cpu_seconds (imitation venv missing)"
+                note(
+                    f"gail_cpu_seconds_alpha{alpha:g}: NO RATIO against imitation, whose venv "
+                    f"{args.imitation_venv} is missing; scripts/setup-imitation.sh sets it up"
+                )
+                figures.append(
+                    {
+                        **figure(
+                            BENCHMARK,
+                            f"gail_cpu_seconds_alpha{alpha:g}",
+                            result["cpu_seconds"],
+                            missing,
+                            1.0,
+                        ),
+                        "baseline_value": None,
+                        "ratio": None,
+                    }
+                )
     figures.append(
         figure(
             BENCHMARK,

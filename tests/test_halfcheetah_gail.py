@@ -232,3 +232,17 @@ def test_compare_replays_reports_the_largest_differences(tmp_path):
     np.savez(tmp_path / "c.npz", obs=obs[:3], rewards=np.zeros(3))
     with pytest.raises(ValueError, match="differ in length"):
         pipeline.compare_replays(tmp_path / "a.npz", tmp_path / "c.npz")
+
+
+@pytest.mark.slow
+def test_quick_mode_without_imitation_says_the_cpu_ratio_is_missing(tmp_path, capsys):
+    bench = _bench_module()
+    code = bench.main(["--quick", "--alphas", "1", "--imitation-venv", str(tmp_path / "missing")])
+    assert code == 0
+    out = capsys.readouterr().out
+    figures = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    cpu = [item for item in figures if item["metric"] == "gail_cpu_seconds_alpha1"]
+    assert len(cpu) == 1 and cpu[0]["value"] > 0
+    assert cpu[0]["ratio"] is None and cpu[0]["baseline_value"] is None
+    assert "imitation venv missing" in cpu[0]["baseline"]
+    assert "NO RATIO against imitation" in out

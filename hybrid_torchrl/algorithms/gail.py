@@ -473,6 +473,9 @@ class _GAILLoop(TrainingLoop):
                 critic_coeff=config.critic_coef,
                 loss_critic_type="l2",
                 normalize_advantage=config.normalize_advantage,
+                # The actor and critic called as they are: functional=True swaps their
+                # parameters in and out of the modules at every minibatch.
+                functional=False,
                 **ppo_kwargs,
             )
             self.policy_optimizer = _adam(self.ppo_loss.parameters(), lr=config.policy_lr)
@@ -505,6 +508,11 @@ class _GAILLoop(TrainingLoop):
         else:
             policy = {"ppo_loss": self.ppo_loss, "policy_optimizer": self.policy_optimizer}
         return {**policy, "disc_loss": self.disc_loss, "disc_optimizer": self.disc_optimizer}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "ppo_loss" in state:
+            state = {**state, "ppo_loss": _unfunctional(state["ppo_loss"])}
+        super().load_state_dict(state)
 
     def state_dict(self) -> dict[str, Any]:
         # Which run this is, for check_checkpoint; nothing loads it back.
@@ -662,6 +670,23 @@ def load_gail(
     policy = make_gail_policy(env, config.policy_hidden)
     fits = f"an env with observation size {obs_dim} and action size {action_dim}"
     return load_trained(policy, weights, device, fits=fits)
+
+
+def _unfunctional(state: dict[str, Any]) -> dict[str, Any]:
+    """A ClipPPOLoss state dict in the ``functional=False`` layout: checkpoints written with
+    ``functional=True`` name the networks' parameters ``actor_network_params.*`` and
+    ``critic_network_params.*`` instead of ``actor_network.*`` and ``critic_network.*``."""
+    renamed = {}
+    for key, value in state.items():
+        for old, new in (
+            ("actor_network_params.", "actor_network."),
+            ("critic_network_params.", "critic_network."),
+        ):
+            if key.startswith(old):
+                key = new + key[len(old) :]
+                break
+        renamed[key] = value
+    return renamed
 
 
 def _as_is(env: EnvBase) -> EnvBase:

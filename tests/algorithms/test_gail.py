@@ -33,7 +33,7 @@ from hybrid_torchrl.algorithms.gail import GAILConfig, load_gail, train_gail
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.data.writer import REQUIRED_KEYS
-from hybrid_torchrl.trainers.checkpoint import load_checkpoint
+from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 
 
 @pytest.fixture(autouse=True)
@@ -579,3 +579,24 @@ def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
     assert deterministic_return > random_return + 200
     assert len(accuracy) == config.total_frames // config.frames_per_batch
     assert accuracy[-1][1] > 0.5
+
+
+def test_a_checkpoint_of_the_functional_ppo_layout_resumes(experts, tmp_path: Path) -> None:
+    # Checkpoints written while ClipPPOLoss ran with functional=True name its networks'
+    # parameters actor_network_params.* and critic_network_params.*.
+    config = small_config(total_frames=512)
+    kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
+    train_gail(make_pendulum, small_config(total_frames=256), tmp_path, alpha=0.5, **kwargs)
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    ppo = state["ppo_loss"]
+    old = {
+        key.replace("actor_network.", "actor_network_params.", 1).replace(
+            "critic_network.", "critic_network_params.", 1
+        ): value
+        for key, value in ppo.items()
+    }
+    assert old.keys() != ppo.keys()
+    save_checkpoint(tmp_path / "checkpoint.pt", {**state, "ppo_loss": old})
+    # The loss loads strictly: the resume fails unless the old names are mapped to the new.
+    train_gail(make_pendulum, config, tmp_path, alpha=0.5, **kwargs)
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["frames"] == 512

@@ -30,7 +30,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
-from numpy.lib.stride_tricks import sliding_window_view
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
@@ -53,25 +52,24 @@ def is_shifted(stacks: torch.Tensor, next_stacks: torch.Tensor) -> bool:
     """Whether each next stack is its stack shifted by one new frame and each stack the previous
     next stack: what a torchrl collector records from a frame-stacking env.
 
-    Compares bytes (a float ``-0.0`` is not ``0.0`` here), a block of steps at a time against
-    the block's windows of frames, so that each input byte is read from memory once and the
-    comparison's temporaries stay in the CPU's cache. The bytes are compared as the widest
-    unsigned words that divide a frame (8 bytes for Gopher's 84x84 frames): numpy's comparison
-    then does an eighth of the element operations and writes an eighth of the temporary flags.
+    The two conditions ``next_stacks[t, :-1] == stacks[t, 1:]`` and
+    ``next_stacks[t] == stacks[t + 1]`` say exactly that (by induction every stack is then a
+    window of the frames :func:`shifted_frames` stores). Both compare slices of the inputs as
+    they are, with no copy; a block of about 1 MiB of steps at a time, so that the second
+    comparison reads the block from the CPU's cache and each input byte comes from memory once.
+    Bytes are compared (a float ``-0.0`` is not ``0.0`` here), as the widest unsigned words that
+    divide a frame (8 bytes for Gopher's 84x84 frames): an eighth of the element operations and
+    of the temporary flags of a byte-wise comparison.
     """
-    length, stack = stacks.shape[:2]
+    length = stacks.shape[0]
     now, then = _words(stacks), _words(next_stacks)
-    block = max(1, (2 << 20) // max(1, now[0].size))
+    block = max(1, (1 << 20) // max(1, now[0].nbytes))
     for start in range(0, length, block):
         end = min(length, start + block)
-        if start and not np.array_equal(now[start], then[start - 1]):
+        if not np.array_equal(then[start:end, :-1], now[start:end, 1:]):
             return False
-        frames = np.concatenate([now[start], then[start:end, -1]])
-        windows = np.moveaxis(sliding_window_view(frames, stack, axis=0), -1, 1)
-        if not (
-            np.array_equal(now[start:end], windows[:-1])
-            and np.array_equal(then[start:end], windows[1:])
-        ):
+        last = min(end, length - 1)
+        if last > start and not np.array_equal(then[start:last], now[start + 1 : last + 1]):
             return False
     return True
 

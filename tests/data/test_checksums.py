@@ -208,3 +208,17 @@ def test_both_algorithms_fill_the_same_record_layout() -> None:
     assert digest(data, "blake3-256") == blake3.blake3(data.tobytes()).digest()
     assert digest(data, "blake2b-256") == hashlib.blake2b(data.tobytes(), digest_size=32).digest()
     assert record_dtype(3, 1)["digest"].shape == (3, DIGEST_SIZE)
+
+
+def test_is_shifted_checks_across_its_blocks() -> None:
+    # 256 KiB stacks: blocks of 4 steps, so steps 3 and 4 are compared across a block's end.
+    episode = stacked_episode(10, seed=0, size=256)
+    now, then = episode["observation"], episode["next", "observation"]
+    assert is_shifted(now, then)
+    for step in range(10):
+        for frame in range(4):
+            for side in (0, 1):
+                pair = [now.clone(), then.clone()]
+                pair[side][step, frame, 100, 100] ^= 0x01
+                alone = (side, step, frame) in {(0, 0, 0), (1, 9, 3)}
+                assert is_shifted(*pair) == alone, (side, step, frame)

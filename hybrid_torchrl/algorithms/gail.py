@@ -31,7 +31,7 @@ runs the loop around it.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -397,6 +397,8 @@ class _GAILLoop(TrainingLoop):
         self.on_batch = on_batch
         self.batches = 0
         """Batches trained on so far, over every resume: the discriminator's schedule."""
+        self._ppo_order: torch.Tensor | None = None
+        """The order of the next PPO epoch, drawn as the last one ended."""
 
     def check_checkpoint(self, state: dict[str, Any]) -> None:
         if float(state["alpha"]) != self.alpha or dict(state["sources"]) != self.sources:
@@ -478,14 +480,16 @@ class _GAILLoop(TrainingLoop):
                 functional=False,
                 **ppo_kwargs,
             )
-            self.policy_optimizer = _adam(self.ppo_loss.parameters(), lr=config.policy_lr)
+            self.policy_optimizer = torch.optim.Adam(
+                self.ppo_loss.parameters(), lr=config.policy_lr
+            )
         self.advantage = GAE(
             gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
         )
         self.disc_loss = MixedGAILLoss(
             self.discriminator, alpha=self.alpha, entropy_coef=config.d_entropy_coef
         )
-        self.disc_optimizer = _adam(self.disc_loss.parameters(), lr=config.d_lr)
+        self.disc_optimizer = torch.optim.Adam(self.disc_loss.parameters(), lr=config.d_lr)
         self.reward = DiscriminatorReward(self.discriminator)
         self.score_hook = ScoreHook()
         self.disc_hook = DiscriminatorAccuracyHook()
@@ -599,11 +603,15 @@ class _GAILLoop(TrainingLoop):
         size = config.minibatch_size
         minibatches = config.frames_per_batch // size
         totals: dict[str, torch.Tensor] = {}
+        # Each epoch visits the batch once in a new order, in whole minibatches (SB3's and
+        # Baselines' minibatching), by plain indexing. Each order is drawn as the epoch before
+        # ends (the next batch's first one too), when torchrl's SamplerWithoutReplacement, which
+        # this replaces, drew it: the same draws from the same seed, so runs stay reproducible.
+        order = self._ppo_order
         for _ in range(config.ppo_epochs):
-            # Each epoch visits the batch once in a new order, in whole minibatches (SB3's and
-            # Baselines' minibatching), by plain indexing.
-            order = torch.randperm(data.shape[0], device=data.device)[: minibatches * size]
-            for index in order.split(size):
+            if order is None:
+                order = torch.randperm(data.shape[0], device=data.device)
+            for index in order[: minibatches * size].split(size):
                 losses = self.ppo_loss(data[index])
                 terms = [k for k in losses.keys() if k.startswith("loss_")]
                 self.policy_optimizer.zero_grad()
@@ -615,6 +623,8 @@ class _GAILLoop(TrainingLoop):
                     if k in losses.keys():
                         value = losses[k].detach().float().mean()
                         totals[k] = totals[k] + value if k in totals else value
+            order = torch.randperm(data.shape[0], device=data.device)
+        self._ppo_order = order
         # one read of the sums per batch, not one per minibatch
         steps = config.ppo_epochs * minibatches
         return {f"train/{k}": v.item() / steps for k, v in totals.items()}
@@ -691,12 +701,6 @@ def _unfunctional(state: dict[str, Any]) -> dict[str, Any]:
 
 def _as_is(env: EnvBase) -> EnvBase:
     return env
-
-
-def _adam(params: Iterable[torch.nn.Parameter], *, lr: float) -> torch.optim.Adam:
-    """Adam with its fused kernel: one pass over all parameters per step instead of a Python loop
-    of per-tensor ops (Adam's update either way, up to rounding)."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

@@ -237,17 +237,20 @@ def _gail_worker(spec_file: Path) -> int:
 def _train_ours(
     budget: Budget, alpha: float, out: Path, datasets: dict[str, ExpertDataset]
 ) -> dict[str, Any]:
-    cpu = time.process_time()
-    _, seconds = run_gail(
+    # The training loop's own wall and CPU time, as imitation's side times trainer.train alone
+    # (building the SB3 PPO and trainer costs more CPU than a --quick training).
+    timings: dict[str, float] = {}
+    run_gail(
         budget,
         alpha,
         out,
         rl_expert=datasets["rl_expert"],
         human_proxy=datasets["human_proxy"],
+        timings=timings,
     )
     return {
-        "seconds": seconds,
-        "cpu_seconds": time.process_time() - cpu,
+        "seconds": budget.gail_frames / timings["train/fps"],
+        "cpu_seconds": timings["train/cpu_seconds"],
         "steps": budget.gail_frames,
         "sources": json.loads((out / "imitation.json").read_text())["sources"],
     }

@@ -5,9 +5,8 @@ gymnasium): it reads the expert transitions that ``pipeline.export_transitions``
 ``.npz``, trains imitation 1.0.1's GAIL with stable-baselines3's PPO on gymnasium 0.29's
 ``HalfCheetah-v4`` for a fixed number of environment steps, and writes
 
-* ``OUT/result.json``: training seconds (wall and CPU, from building the env and the trainer to
-  the end of training), the steps run, versions, threads, hyperparameters, and
-  the trained policy's returns on ``HalfCheetah-v4`` (a cross-check; the benchmark's figures
+* ``OUT/result.json``: training seconds (wall and CPU, of ``trainer.train`` alone), the steps
+  run, versions, threads, hyperparameters, and the trained policy's returns on ``HalfCheetah-v4`` (a cross-check; the benchmark's figures
   come from the exported policy run on ``HalfCheetah-v5`` beside every other policy);
 * ``OUT/policy.npz``: the PPO actor's linear layers in order (``weight_i``, ``bias_i``; tanh
   between them, SB3's default ``MlpPolicy``), so the benchmark can rebuild it without SB3.
@@ -97,9 +96,6 @@ def train(args: argparse.Namespace) -> dict:
             f"--steps must be at least g_step * frames_per_batch = {round_steps}, got {args.steps}"
         )
     transitions = _transitions(Path(args.demos))
-    # Timed from building the env on, as the hybrid-torchrl side's time includes building its env,
-    # networks and losses (train_gail) beside the training.
-    started, cpu = time.perf_counter(), time.process_time()
     rng = np.random.default_rng(args.seed)
     venv = make_vec_env(ENV_ID, rng=rng, n_envs=1, max_episode_steps=args.episode_steps)
     learner = PPO(
@@ -141,6 +137,9 @@ def train(args: argparse.Namespace) -> dict:
         allow_variable_horizon=True,
     )
     steps = (args.steps // round_steps) * round_steps
+    # The training alone, as the hybrid-torchrl side times its training loop (train/cpu_seconds):
+    # building the SB3 PPO and the trainer takes more CPU than a --quick run's training.
+    started, cpu = time.perf_counter(), time.process_time()
     trainer.train(steps)
     seconds, cpu_seconds = time.perf_counter() - started, time.process_time() - cpu
     layers = _actor_layers(learner.policy)

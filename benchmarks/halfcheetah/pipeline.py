@@ -42,6 +42,7 @@ from torchrl.envs import (
     InitTracker,
     set_exploration_type,
 )
+from torchrl.record.loggers import Logger
 
 from halfcheetah.replay import replay_actions
 from hybrid_torchrl.algorithms.ddpg import DDPGConfig, train_ddpg
@@ -377,11 +378,14 @@ def run_gail(
     *,
     rl_expert: ExpertDataset,
     human_proxy: ExpertDataset,
+    timings: dict[str, float] | None = None,
 ) -> tuple[TensorDictModule, float]:
     """Trains hybrid-torchrl's GAIL at ``alpha``; returns the policy and the training seconds.
 
     Only the sources alpha weights are handed over: ``alpha = 1`` never sees human-proxy pairs,
-    ``alpha = 0`` never sees RL-expert pairs.
+    ``alpha = 0`` never sees RL-expert pairs. ``timings``, when given, receives the training
+    loop's own figures (``train/fps`` and ``train/cpu_seconds``: the loop without building the
+    env, networks and losses, as imitation's side times ``trainer.train`` alone).
     """
     started = time.perf_counter()
     policy = train_gail(
@@ -393,8 +397,38 @@ def run_gail(
         alpha=alpha,
         seed=budget.seed,
         progress=False,
+        logger=None if timings is None else _Timings(timings),
     )
     return policy, time.perf_counter() - started
+
+
+class _Timings(Logger):
+    """Keeps the training loop's ``train/fps`` and ``train/cpu_seconds``; drops the rest."""
+
+    KEPT = ("train/fps", "train/cpu_seconds")
+
+    def __init__(self, values: dict[str, float]) -> None:
+        self.values = values
+        super().__init__(exp_name="timings", log_dir="")
+
+    def _create_experiment(self) -> None:
+        return None
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        if name in self.KEPT:
+            self.values[name] = float(value)
+
+    def log_video(self, name: str, video: Any, step: int | None = None, **kwargs: Any) -> None:
+        return None
+
+    def log_hparams(self, cfg: Any) -> None:
+        return None
+
+    def log_histogram(self, name: str, data: Any, **kwargs: Any) -> None:
+        return None
+
+    def __repr__(self) -> str:
+        return f"_Timings({self.values})"
 
 
 def evaluate(policy: Policy | None, budget: Budget, *, seed: int) -> list[float]:

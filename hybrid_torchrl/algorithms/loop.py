@@ -89,8 +89,9 @@ class TrainingLoop(ABC):
       :meth:`state_dict`: the state dict of every :meth:`checkpoint_components` entry and the
       value of every :attr:`checkpoint_counters` attribute, under their own names.
     * **logging**: the values :meth:`train_on` and :meth:`after_batch` return are logged at the
-      frame count (``step=frames_done``), and ``train/fps`` at the end: frames collected in this
-      process over the wall time of this process's loop (:attr:`fps`).
+      frame count (``step=frames_done``), and at the end ``train/fps``, frames collected in this
+      process over the wall time of this process's loop (:attr:`fps`), and
+      ``train/cpu_seconds``, this process's CPU time over that loop (:attr:`cpu_seconds`).
     * **progress**: a tqdm bar over ``total_frames``, starting at the resumed frame.
 
     Args:
@@ -132,6 +133,9 @@ class TrainingLoop(ABC):
         """Frames collected so far, over every resume."""
         self.fps: float | None = None
         """``train/fps`` of this process's loop, once it has run."""
+        self.cpu_seconds: float | None = None
+        """``train/cpu_seconds``: CPU seconds of this process (all its threads) over the same loop
+        as :attr:`fps`, once it has run; steadier than wall time on a shared machine."""
         self.env: EnvBase | None = None
         """The training env, once :meth:`open_env` built it."""
         self._env_recipe: _EnvRecipe | None = None
@@ -353,7 +357,7 @@ class TrainingLoop(ABC):
             disable=not self.progress,
         )
         start_frames = last_checkpoint = self.frames_done
-        started = self.clock()
+        started, cpu_started = self.clock(), time.process_time()
         try:
             for batch in collector:
                 frames = batch.numel()
@@ -370,10 +374,12 @@ class TrainingLoop(ABC):
                     self.save()
                     last_checkpoint = self.frames_done
             elapsed = self.clock() - started
+            cpu = time.process_time() - cpu_started
         finally:
             collector.shutdown()
             bar.close()
         self.log(self.before_final_checkpoint())
         self.save()
         self.fps = (self.frames_done - start_frames) / max(elapsed, 1e-9)
-        self.log({"train/fps": self.fps})
+        self.cpu_seconds = cpu
+        self.log({"train/fps": self.fps, "train/cpu_seconds": self.cpu_seconds})

@@ -12,7 +12,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 from types import TracebackType
@@ -85,11 +85,11 @@ episodes would not fit on disk; scores, actions and a compact state are what eva
 DONE_KEY = ("next", "done")
 REWARD_KEY = ("next", "reward")
 
-# Chunks at least this large are hashed in a worker thread (hashlib releases the GIL) while the
+# Chunks at least this large are hashed in a worker thread (both hashes release the GIL) while the
 # next file is written; smaller ones cost less to hash than to hand over.
 _PARALLEL_HASH_BYTES = 1 << 16
 
-# The writer's threads at most: each data file's write and fsync, and the hashes of large chunks.
+# The writer's threads at most: each data file's fsync, and the hashes of large chunks.
 _MAX_THREADS = 32
 
 # Files a crashed writer may leave in a folder before its first meta.json exists.
@@ -104,13 +104,6 @@ def _env_version(env_id: str) -> str | None:
     # Gym-style ids carry their version: "ALE/Gopher-v5" -> "v5".
     match = re.search(r"-(v\d+)$", env_id)
     return match.group(1) if match else None
-
-
-def _write_and_sync(fd: int, pieces: Sequence[tuple[int, memoryview]]) -> None:
-    """Writes each ``(offset, bytes)`` of ``pieces`` to ``fd``, then fsyncs it."""
-    for offset, data in pieces:
-        _write_all(fd, data, offset)
-    os.fsync(fd)
 
 
 def _write_all(fd: int, data: memoryview, offset: int) -> None:
@@ -319,60 +312,59 @@ class DatasetWriter:
         """Writes and commits ``checked``; returns False (nothing committed) if a guessed frame
         encoding turned out wrong.
 
-        Each data file is written and fsynced by a thread of its own, the largest first
-        (``pwrite``, ``fsync`` and the hashes release the GIL; the filesystem's journal commits
-        parallel fsyncs together), while this thread hashes and checks the frame guess: with a
-        core to spare the check and the hashes overlap the writes instead of adding to them.
+        Every ``pwrite`` is done before any fsync starts, then the files are fsynced in parallel
+        threads (the filesystem's journal commits them together) while this thread checks the
+        frame guess and the hashes run. A large write into the page cache beside running fsyncs
+        was measured several times slower than the same write before them (ext4 can make a
+        buffered write wait for a journal commit in progress), so writes and fsyncs are not
+        interleaved.
         """
         files = self._meta["files"]
         sizes = list(self._sizes)
         frames_end = list(self._frames_end)
         transitions = self._transitions
         records = np.zeros(len(checked), dtype=self._record_dtype)
-        writes: list[list[tuple[int, memoryview]]] = [[] for _ in files]  # (offset, bytes)
-        hashes: list[tuple[int, int, np.ndarray]] = []  # (episode, file, bytes)
+        pending: list[tuple[int, int, Future]] = []  # (episode, file, digest)
         checks: list[Callable[[], bool]] = []
-        for number, (leaves, episode_return) in enumerate(checked):
-            length = next(iter(leaves.values())).shape[0]
-            chunks = self._chunks(leaves, frames_end, checks if guess else None)
-            slot = 0
-            for position, (entry, chunk) in enumerate(zip(files, chunks, strict=True)):
-                data = memoryview(chunk).cast("B")
-                writes[position].append((sizes[position], data))
-                sizes[position] += len(data)
-                if entry["kind"] == FRAMES:
-                    frames_end[slot] += len(data) // self._row_bytes[position]
-                    slot += 1
-                hashes.append((number, position, chunk))
-            transitions += length
-            records[number]["end"] = transitions
-            if frames_end:
-                records[number]["frames_end"] = frames_end
-            records[number]["return"] = episode_return
         pool = self._executor()
-        largest_first = sorted(range(len(files)), key=lambda p: sizes[p] - self._sizes[p])[::-1]
-        futures = {p: pool.submit(_write_and_sync, self._fds[p], writes[p]) for p in largest_first}
-        syncs = [futures[position] for position in range(len(files))]
-        try:
-            pending = []
-            for number, position, chunk in hashes:
-                if chunk.nbytes >= _PARALLEL_HASH_BYTES:
-                    pending.append((number, position, pool.submit(digest, chunk, self._algorithm)))
-                else:
-                    records[number]["digest"][position] = np.frombuffer(
-                        digest(chunk, self._algorithm), np.uint8
-                    )
-            guessed_right = all(check() for check in checks)
-            for number, position, future in pending:
-                records[number]["digest"][position] = np.frombuffer(future.result(), np.uint8)
-        finally:
-            # No write may still be running when the files are cut back or written again.
-            wait(syncs)
         failed_file: str | None = None
         try:
-            for entry, future in zip(files, syncs, strict=True):
-                failed_file = entry["file"]
+            for number, (leaves, episode_return) in enumerate(checked):
+                length = next(iter(leaves.values())).shape[0]
+                chunks = self._chunks(leaves, frames_end, checks if guess else None)
+                slot = 0
+                for position, (entry, chunk) in enumerate(zip(files, chunks, strict=True)):
+                    data = memoryview(chunk).cast("B")
+                    failed_file = entry["file"]
+                    _write_all(self._fds[position], data, sizes[position])
+                    sizes[position] += len(data)
+                    if entry["kind"] == FRAMES:
+                        frames_end[slot] += len(data) // self._row_bytes[position]
+                        slot += 1
+                    if chunk.nbytes >= _PARALLEL_HASH_BYTES:
+                        pending.append(
+                            (number, position, pool.submit(digest, chunk, self._algorithm))
+                        )
+                    else:
+                        records[number]["digest"][position] = np.frombuffer(
+                            digest(chunk, self._algorithm), np.uint8
+                        )
+                transitions += length
+                records[number]["end"] = transitions
+                if frames_end:
+                    records[number]["frames_end"] = frames_end
+                records[number]["return"] = episode_return
+            # Parallel fsyncs: the filesystem's journal commits them together.
+            syncs = [
+                (entry["file"], pool.submit(os.fsync, fd))
+                for entry, fd in zip(files, self._fds, strict=True)
+            ]
+            guessed_right = all(check() for check in checks)
+            for name, future in syncs:
+                failed_file = name
                 future.result()
+            for number, position, future in pending:
+                records[number]["digest"][position] = np.frombuffer(future.result(), np.uint8)
             if not guessed_right:
                 self._roll_back()
                 return False
@@ -385,6 +377,8 @@ class DatasetWriter:
             # The commit point: before it the episodes do not exist, after it they are complete.
             os.fsync(self._index_fd)
         except OSError as error:
+            for _, _, future in pending:
+                future.cancel()
             self._roll_back()
             raise write_error(self.path, failed_file or "?", error) from error
         self._transitions = transitions
@@ -579,7 +573,7 @@ class DatasetWriter:
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
             # Threads start only when every started one is busy: a commit of F files uses about
-            # F writers plus a few hashers.
+            # F fsyncs plus a few hashers.
             self._pool = ThreadPoolExecutor(max_workers=_MAX_THREADS)
         return self._pool
 

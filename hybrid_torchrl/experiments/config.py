@@ -334,25 +334,30 @@ SCHEMAS: dict[str, type[RunConfig]] = {
 def load_config(env: str, profile: str, overrides: list[str] | None = None) -> RunConfig:
     """Composes ``configs/<env>/<profile>.yaml`` with ``overrides`` and validates it against the
     env's schema (:data:`SCHEMAS`)."""
-    raw = _compose(env, profile, overrides)
-    raw.pop("paper_departures", None)
-    raw["profile"] = profile
-    return _validated(env, raw, f"{env}/{profile}")
+    return _load_profile(env, profile, overrides)[0]
 
 
 def paper_departures(env: str, profile: str) -> dict[str, str]:
     """Why ``profile`` departs from the paper, by setting key: its YAML's ``paper_departures:``
     (checked against :data:`~hybrid_torchrl.experiments.deviations.PAPER_SETTINGS`)."""
-    raw = _compose(env, profile, None)
-    return check_reasons(env, raw.get("paper_departures") or {}, f"{env}/{profile}")
+    return _load_profile(env, profile, None)[1]
 
 
 def config_deviations(env: str, config: RunConfig) -> list[Deviation]:
     """The deviations table of ``config``, a run of ``env``'s profile ``config.profile``: a
     value that differs from the profile's own is marked as set on the command line."""
-    return deviations(
-        env, config, paper_departures(env, config.profile), load_config(env, config.profile)
-    )
+    profile_config, reasons = _load_profile(env, config.profile, None)
+    return deviations(env, config, reasons, profile_config)
+
+
+def _load_profile(
+    env: str, profile: str, overrides: list[str] | None
+) -> tuple[RunConfig, dict[str, str]]:
+    """The validated config of ``profile`` with ``overrides``, and its ``paper_departures:``."""
+    raw = _compose(env, profile, overrides)
+    reasons = check_reasons(env, raw.pop("paper_departures", None) or {}, f"{env}/{profile}")
+    raw["profile"] = profile
+    return _validated(env, raw, f"{env}/{profile}"), reasons
 
 
 def _compose(env: str, profile: str, overrides: list[str] | None) -> dict[str, Any]:
@@ -371,9 +376,7 @@ def _compose(env: str, profile: str, overrides: list[str] | None) -> dict[str, A
             raw = compose(config_name=profile, overrides=list(overrides or []))
     except HydraException as error:
         raise ValueError(f"bad config override: {error}") from error
-    raw = OmegaConf.to_container(raw, resolve=True)
-    check_reasons(env, raw.get("paper_departures") or {}, f"{env}/{profile}")
-    return raw
+    return OmegaConf.to_container(raw, resolve=True)
 
 
 def load_run_config(file: str | Path) -> RunConfig:

@@ -461,6 +461,8 @@ def _per_sample(values: torch.Tensor, batch_dims: int) -> torch.Tensor:
 
 
 def _entropy(dist: d.Distribution) -> torch.Tensor | None:
+    # torch distributions without an analytic entropy (TanhNormal) raise NotImplementedError;
+    # the diagnostic is then left out.
     try:
         return _per_sample(dist.entropy(), 1)
     except NotImplementedError:

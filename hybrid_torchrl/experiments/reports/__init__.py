@@ -26,6 +26,7 @@ from hybrid_torchrl.experiments.agents import CONTROLS, load_agents
 from hybrid_torchrl.experiments.config import config_deviations
 from hybrid_torchrl.experiments.deviations import deviations_markdown
 from hybrid_torchrl.experiments.reports.common import (
+    agent_episodes,
     format_interval,
     format_value,
     source_banner,
@@ -96,13 +97,6 @@ def human_test_split(run: Run, human: ExpertDataset) -> TensorDictBase:
     """The held-out human(-proxy) transitions, the part the students never trained on."""
     _, test = run.task.method.human_split(run.config, human)
     return test[:]
-
-
-def agent_episodes(run: Run, agent: str, human: ExpertDataset) -> ExpertDataset:
-    """An agent's evaluation episodes; a person's are their recording (it has no rollouts)."""
-    if agent == "human":
-        return human
-    return ExpertDataset.open(run.layout.rollouts(agent))
 
 
 def measure_agents(

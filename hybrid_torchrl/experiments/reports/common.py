@@ -10,7 +10,20 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hybrid_torchrl.data import ExpertDataset
+from hybrid_torchrl.experiments.run import Run
+
 MISSING = "–"
+
+
+def agent_episodes(
+    run: Run, agent: str, human: ExpertDataset, *, verify: bool = True
+) -> ExpertDataset:
+    """An agent's evaluation episodes; a person's are their recording (it has no rollouts).
+    ``verify=False`` for rollouts this report has already opened verified."""
+    if agent == "human":
+        return human
+    return ExpertDataset.open(run.layout.rollouts(agent), verify=verify)
 
 
 def format_value(value: Any, missing: str = MISSING) -> str:

@@ -22,6 +22,7 @@ from hybrid_torchrl.evaluation.games import COLUMNS, game_row
 from hybrid_torchrl.evaluation.run_judge import RunJudge
 from hybrid_torchrl.evaluation.significance import welch_t_test
 from hybrid_torchrl.experiments.reports.common import (
+    agent_episodes,
     bar_chart,
     curve_chart,
     markdown_table,
@@ -166,19 +167,12 @@ class GameReport:
         return [name for name in names if name is not None]
 
 
-def _episode_scores(run: Run, agent: str) -> list[float]:
-    layout = run.layout
-    folder = layout.rollouts(agent)
-    if not folder.exists() and agent == layout.human_label:
-        folder = layout.human_data  # a person's recording is evaluated from itself
-    return ExpertDataset.open(folder, verify=False).episode_returns
-
-
 def ordering_tests(run: Run) -> list[str]:
     """The paper's score orderings (RL > hybrid > human >= IL), each with Welch's t-test over
     the evaluation episodes (one-sided p of the claim)."""
     layout = run.layout
     human, teacher = layout.human_label, layout.teacher
+    human_data = ExpertDataset.open(layout.human_data, verify=False)  # verified by the report
     claims = [(teacher, "hybrid"), ("hybrid", human), (human, "il"), ("hybrid", "il")]
     lines = [
         "Score orderings (Table V/VI's: RL > hybrid > human >= IL), Welch's t-test over the "
@@ -190,7 +184,10 @@ def ordering_tests(run: Run) -> list[str]:
     for better, worse in claims:
         if better not in layout.agents or worse not in layout.agents:
             continue
-        a, b = _episode_scores(run, better), _episode_scores(run, worse)
+        a, b = (
+            agent_episodes(run, agent, human_data, verify=False).episode_returns
+            for agent in (better, worse)
+        )
         if len(a) < 2 or len(b) < 2:
             continue
         test = welch_t_test(a, b)

@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, RewardClipping, RewardSum
+from torchrl.envs import EnvBase, MultiStepTransform, RewardSum
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import Logger
@@ -37,6 +37,7 @@ from hybrid_torchrl.trainers.hooks import ScoreHook
 __all__ = [
     "LOSS_FUNCTIONS",
     "DQNConfig",
+    "ReplayMemory",
     "greedy_score",
     "load_dqn",
     "make_replay_buffer",
@@ -77,6 +78,13 @@ class DQNConfig:
     """torchrl ``DQNLoss``'s TD-error loss: ``"l2"``, ``"smooth_l1"`` (DeepMind's clipped error)."""
     double_dqn: bool = False
     """Double DQN targets (van Hasselt et al., 2016): the online network picks the next action."""
+    dueling: bool = False
+    """A dueling network's value and advantage streams (Wang et al., 2016), torchrl's
+    ``DuelingMlpDQNet``."""
+    n_steps: int = 1
+    """Steps of the TD target (torchrl's ``MultiStepTransform``): ``n_steps`` rewards, discounted,
+    then ``gamma ** n_steps`` times the target network's value (1: Algorithm 1's one-step
+    target)."""
     reward_clip: float = 0.0
     """Clip the rewards the learner sees to ``[-reward_clip, reward_clip]`` (0: off). DeepMind's
     Atari DQN, which Table I follows, clips to 1: Gopher's raw 20- and 100-point rewards make
@@ -131,6 +139,8 @@ class DQNConfig:
                 f"dqn needs eval_every >= 0 (0: off) and eval_episodes > 0, got "
                 f"{self.eval_every}, {self.eval_episodes}"
             )
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
+            raise ValueError(f"dqn.n_steps must be an int >= 1, got {self.n_steps!r}")
         if self.frames_per_batch % self.num_envs:
             raise ValueError(
                 f"dqn.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
@@ -139,15 +149,60 @@ class DQNConfig:
 
 
 def make_replay_buffer(config: DQNConfig, device: str | torch.device) -> TensorDictReplayBuffer:
-    """The teacher's replay buffer: ``config.buffer_size`` transitions, minibatches of
-    ``config.batch_size``. With ``config.reward_clip`` it keeps the real rewards and hands the
-    learner clipped ones (torchrl's ``RewardClipping`` as a sampling transform)."""
-    clip = config.reward_clip
+    """The teacher's torchrl replay buffer: ``config.buffer_size`` transitions, minibatches of
+    ``config.batch_size``."""
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(config.buffer_size, device=device),
-        batch_size=config.batch_size,
-        transform=RewardClipping(-clip, clip, in_keys=[("next", "reward")]) if clip else None,
+        storage=LazyTensorStorage(config.buffer_size, device=device), batch_size=config.batch_size
     )
+
+
+class ReplayMemory:
+    """What the DQN learner samples: collected batches in, minibatches out.
+
+    :meth:`extend` takes a collected batch ``[num_envs, T]`` (the same games batch after batch)
+    and keeps the keys the loss reads; clips each step's reward to ``±config.reward_clip``
+    (DeepMind's DQN clips every reward, before any n-step sum); with ``config.n_steps > 1``
+    turns the steps into n-step transitions with torchrl's ``MultiStepTransform``, which holds
+    the last ``n_steps`` steps of every game until the next batch completes them; and stores
+    them in :func:`make_replay_buffer`'s buffer. Scores and datasets never pass through here:
+    they keep the real rewards.
+
+    Args:
+        config: the DQN config (buffer, clipping and n-step settings).
+        keys: the keys the loss reads, ``("next", ...)`` ones included.
+        device: where the buffer's storage lives.
+    """
+
+    def __init__(
+        self, config: DQNConfig, keys: list[Any], device: str | torch.device = "cpu"
+    ) -> None:
+        self.keys = keys
+        self.reward_clip = config.reward_clip
+        self.buffer = make_replay_buffer(config, device)
+        self.multi_step = (
+            MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
+        )
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def extend(self, batch: TensorDictBase) -> None:
+        if batch.ndim != 2:
+            raise ValueError(
+                f"ReplayMemory.extend takes a batch [num_envs, T], got batch_size {batch.shape}"
+            )
+        transitions = batch.select(*self.keys, strict=False).copy()
+        if self.reward_clip:
+            reward = transitions.get(("next", "reward"))
+            transitions.set(("next", "reward"), reward.clamp(-self.reward_clip, self.reward_clip))
+        if self.multi_step is not None:
+            transitions = self.multi_step.inv(transitions)
+            if transitions is None:  # the first batch is shorter than n_steps
+                return
+        self.buffer.extend(transitions.reshape(-1))
+
+    def sample(self) -> TensorDictBase:
+        return self.buffer.sample()
 
 
 def train_dqn(
@@ -249,7 +304,11 @@ class _DQNLoop(TrainingLoop):
             wrap=_with_episode_reward,
         )
         self.actor = make_q_network(
-            env, obs_key=config.obs_key, hidden=config.hidden, cnn=config.cnn
+            env,
+            obs_key=config.obs_key,
+            hidden=config.hidden,
+            cnn=config.cnn,
+            dueling=config.dueling,
         ).to(device)
         self.exploration = EGreedyModule(
             # Unbatched: the same module acts in worker processes that step fewer envs.
@@ -303,6 +362,12 @@ class _DQNLoop(TrainingLoop):
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
+        backend = self.backend
+        if config.n_steps > 1 and backend and backend.num_workers > 1 and not backend.sync:
+            raise ValueError(
+                f"dqn.n_steps={config.n_steps} needs every batch from the same games: use "
+                f"collector.sync=true with {backend.num_workers} workers, or one worker"
+            )
         collector = self.training_collector(
             self.policy,
             remaining_frames,
@@ -310,19 +375,19 @@ class _DQNLoop(TrainingLoop):
             # Until learning starts, the collector acts at random (Table I's observed frames).
             init_random_frames=max(0, config.learning_starts - self.frames_done),
         )
-        self.buffer = make_replay_buffer(config, self.device)
+        self.memory = ReplayMemory(config, self.transition_keys, self.device)
         self.validation.start(self.frames_done)
         return collector
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
         config = self.config
         frames = batch.numel()
-        self.buffer.extend(batch.reshape(-1).select(*self.transition_keys, strict=False))
+        self.memory.extend(batch)
         self.exploration.step(frames)
         values = self.score_hook(batch)
-        if self.frames_done >= config.learning_starts:
+        if self.frames_done >= config.learning_starts and len(self.memory):
             for _ in range(max(1, frames // config.update_every)):
-                sample = self.buffer.sample().to(self.device)
+                sample = self.memory.sample().to(self.device)
                 loss_value = self.loss(sample)["loss"]
                 self.optimizer.zero_grad()
                 loss_value.backward()
@@ -383,7 +448,9 @@ def load_dqn(
         ValueError: the env's specs do not fit the saved network.
     """
     weights, config = trained_run(out_dir, TEACHER_FILE, DQNConfig, config, trainer="train_dqn")
-    actor = make_q_network(env, obs_key=config.obs_key, hidden=config.hidden, cnn=config.cnn)
+    actor = make_q_network(
+        env, obs_key=config.obs_key, hidden=config.hidden, cnn=config.cnn, dueling=config.dueling
+    )
     obs_shape = tuple(env.observation_spec[config.obs_key].shape[env.batch_dims :])
     n_actions = env.action_spec.space.n
     fits = f"an env with {config.obs_key!r} of shape {obs_shape} and {n_actions} actions"

@@ -154,6 +154,8 @@ def _discrete(game: str) -> tuple[PaperSetting, ...]:
             "observation",
         ),
         PaperSetting("dqn.double_dqn", "DQN targets (Algorithm 1: plain DQN)", False),
+        PaperSetting("dqn.dueling", "DQN network head (Algorithm 1: one Q output)", False),
+        PaperSetting("dqn.n_steps", "DQN target steps (Algorithm 1: one-step targets)", 1),
         PaperSetting(
             "dqn.num_envs",
             "Games stepped at once (Algorithm 1: one emulator)",

@@ -38,6 +38,7 @@ def make_q_network(
     obs_key: str = _OBS_KEY,
     hidden: Sequence[int] = (512,),
     cnn: str = "nature",
+    dueling: bool = False,
 ) -> QValueActor:
     """The DQN teacher: a :class:`~torchrl.modules.QValueActor` over ``env``'s ``obs_key``.
 
@@ -48,10 +49,12 @@ def make_q_network(
         obs_key: the observation the network reads (frames ``[C, S, S]`` or a vector).
         hidden: hidden widths (for frames: the width after the conv torso).
         cnn: the frame torso's layout (:data:`~hybrid_torchrl.modules.CNN_LAYOUTS`).
+        dueling: end in the value and advantage streams of a dueling network
+            (:class:`~hybrid_torchrl.modules.networks.DiscretePolicyNet`).
     """
     obs_shape = env.observation_spec[obs_key].shape[env.batch_dims :]
     n_actions = env.action_spec.space.n
-    net = DiscretePolicyNet(obs_shape, n_actions, hidden=list(hidden), cnn=cnn)
+    net = DiscretePolicyNet(obs_shape, n_actions, hidden=list(hidden), cnn=cnn, dueling=dueling)
     return QValueActor(net, in_keys=[obs_key], spec=env.action_spec_unbatched)
 
 

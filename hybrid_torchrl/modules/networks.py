@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 from torchrl.modules import MLP
+from torchrl.modules.models.models import DuelingMlpDQNet
 
 CNN_LAYOUTS = ("nature", "nips")
 """The conv stacks :class:`NatureCNN` builds: Mnih et al.'s 2015 (Nature) and 2013 (NIPS) DQN."""
@@ -111,6 +112,12 @@ class DiscretePolicyNet(nn.Module):
     The student of the paper is this network with ``dropout=0.5``; the DQN teacher uses it with
     no dropout, its outputs read as Q-values. ``cnn`` picks the frame torso's layout
     (:data:`CNN_LAYOUTS`); vector states ignore it.
+
+    ``dueling=True`` (Q-values only) ends in the two streams of a dueling network (Wang et al.,
+    2016), torchrl's :class:`~torchrl.modules.models.models.DuelingMlpDQNet`:
+    ``Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')``, each stream one linear layer on the last
+    hidden layer. For a vector state its feature network is the ``hidden`` stack; for frames it is
+    one more ``hidden[-1]``-wide layer after the conv torso.
     """
 
     def __init__(
@@ -121,24 +128,63 @@ class DiscretePolicyNet(nn.Module):
         hidden: Sequence[int] = (256, 256),
         dropout: float = 0.0,
         cnn: str = "nature",
+        dueling: bool = False,
     ) -> None:
         super().__init__()
         obs_shape = tuple(int(s) for s in obs_shape)
+        if dueling and dropout:
+            raise ValueError(f"dueling is a Q-network head: it takes no dropout, got {dropout}")
         if len(obs_shape) == 3:
             if obs_shape[1] != obs_shape[2]:
                 raise ValueError(f"frames must be square [C, S, S], got {obs_shape}")
             torso = NatureCNN(
                 obs_shape[0], obs_shape[1], out_features=hidden[-1], dropout=dropout, layout=cnn
             )
-            self.net = nn.Sequential(torso, nn.Linear(torso.out_features, n_actions))
+            head = (
+                _dueling_head(torso.out_features, [], torso.out_features, n_actions)
+                if dueling
+                else nn.Linear(torso.out_features, n_actions)
+            )
+            self.net = nn.Sequential(torso, head)
         elif len(obs_shape) == 1:
-            self.net = _FloatMLP(obs_shape[0], n_actions, hidden, dropout=dropout)
+            if dueling:
+                self.net = _FloatInput(
+                    _dueling_head(obs_shape[0], hidden[:-1], hidden[-1], n_actions)
+                )
+            else:
+                self.net = _FloatMLP(obs_shape[0], n_actions, hidden, dropout=dropout)
         else:
             raise ValueError(f"obs_shape must be (C, S, S) frames or (D,) vectors, got {obs_shape}")
         self.obs_shape = obs_shape
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         return self.net(observation)
+
+
+def _dueling_head(
+    in_features: int, hidden: Sequence[int], features: int, n_actions: int
+) -> DuelingMlpDQNet:
+    return DuelingMlpDQNet(
+        n_actions,
+        mlp_kwargs_feature={
+            "in_features": in_features,
+            "num_cells": [int(size) for size in hidden],
+            "out_features": features,
+            "activation_class": nn.ReLU,
+        },
+        mlp_kwargs_output={"depth": 0, "in_features": features},
+    )
+
+
+class _FloatInput(nn.Module):
+    """``module`` on inputs cast to float (integer states enter as they are stored)."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.net = module
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.float())
 
 
 class Discriminator(nn.Module):

@@ -8,35 +8,104 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hybrid_torchrl.algorithms.dqn import DQNConfig, make_replay_buffer
+from hybrid_torchrl.algorithms.dqn import DQNConfig, ReplayMemory
+
+_KEYS = [
+    "observation",
+    "action",
+    *(("next", key) for key in ("observation", "reward", "done", "terminated", "truncated")),
+]
 
 
-def _transitions(rewards: list[float]) -> TensorDict:
-    n = len(rewards)
+def _batch(rewards: list[list[float]], done_at: tuple[int, int] | None = None) -> TensorDict:
+    """A collected batch [num_envs, T]: observation t, next observation t + 1."""
+    reward = torch.tensor(rewards).unsqueeze(-1)
+    envs, steps = reward.shape[:2]
+    observation = torch.arange(steps, dtype=torch.float32).expand(envs, steps).clone()
+    done = torch.zeros(envs, steps, 1, dtype=torch.bool)
+    if done_at is not None:
+        done[done_at] = True
     return TensorDict(
         {
-            "observation": torch.arange(n, dtype=torch.float32),
-            "next": {"reward": torch.tensor(rewards).unsqueeze(-1)},
+            "observation": observation,
+            "action": torch.zeros(envs, steps, dtype=torch.int64),
+            "next": {
+                "observation": observation + 1,
+                "reward": reward,
+                "done": done,
+                "terminated": done.clone(),
+                "truncated": torch.zeros_like(done),
+            },
         },
-        [n],
+        [envs, steps],
     )
 
 
-def test_reward_clip_clips_what_the_learner_samples_and_keeps_the_real_rewards():
-    buffer = make_replay_buffer(DQNConfig(buffer_size=8, batch_size=64, reward_clip=1.0), "cpu")
-    buffer.extend(_transitions([100.0, 20.0, 0.0, -5.0, 0.5]))
-    sample = buffer.sample()
+def _memory(**kwargs) -> ReplayMemory:
+    return ReplayMemory(DQNConfig(buffer_size=64, batch_size=256, **kwargs), _KEYS)
+
+
+def test_reward_clip_clips_what_the_learner_samples_and_leaves_the_batch_real():
+    memory = _memory(reward_clip=1.0)
+    batch = _batch([[100.0, 20.0, 0.0, -5.0, 0.5]])
+    memory.extend(batch)
+    sample = memory.sample()
     real = torch.tensor([100.0, 20.0, 0.0, -5.0, 0.5])
     expected = real.clamp(-1, 1)[sample["observation"].long()]
     torch.testing.assert_close(sample["next", "reward"].reshape(-1), expected)
-    assert set(sample["next", "reward"].unique().tolist()) <= {-1.0, 0.0, 0.5, 1.0}
-    torch.testing.assert_close(buffer.storage[:5]["next", "reward"].reshape(-1), real)
+    # The batch the score hook reads keeps the game's rewards.
+    torch.testing.assert_close(batch["next", "reward"].reshape(-1), real)
 
 
 def test_without_reward_clip_the_learner_sees_the_real_rewards():
-    buffer = make_replay_buffer(DQNConfig(buffer_size=8, batch_size=32), "cpu")
-    buffer.extend(_transitions([100.0, 20.0]))
-    assert set(buffer.sample()["next", "reward"].reshape(-1).tolist()) <= {100.0, 20.0}
+    memory = _memory()
+    memory.extend(_batch([[100.0, 20.0]]))
+    assert set(memory.sample()["next", "reward"].reshape(-1).tolist()) <= {100.0, 20.0}
+
+
+def test_n_step_targets_sum_clipped_rewards_and_carry_games_over_batches():
+    memory = _memory(n_steps=3, gamma=0.5, reward_clip=1.0)
+    # Game 0 ends at step 2; game 1 runs on. The first batch keeps its last 3 steps back.
+    memory.extend(_batch([[5.0, 1.0, 1.0, 1.0, 1.0], [1.0, 0.0, 0.0, 1.0, 1.0]], done_at=(0, 2)))
+    assert len(memory) == 2 * 2
+    memory.extend(_batch([[1.0, 1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 1.0, 1.0]]))
+    stored = memory.buffer.storage[: len(memory)]
+    # Each game's last 3 steps of the first batch are completed by the second.
+    assert len(memory) == 2 * (2 + 5)
+    by_key = {
+        (int(step), round(float(r), 4), int(n), float(nxt))
+        for step, r, n, nxt in zip(
+            stored["observation"].tolist(),
+            stored["next", "reward"].reshape(-1).tolist(),
+            stored["steps_to_next_obs"].reshape(-1).tolist(),
+            stored["next", "observation"].reshape(-1).tolist(),
+            strict=True,
+        )
+    }
+    # Game 0, step 0: 1 + 0.5 * 1 + 0.25 * 1 (5 clipped to 1), then the episode's end at step 2.
+    assert (0, 1.75, 3, 3.0) in by_key
+    assert (1, 1.5, 2, 3.0) in by_key
+    # Game 1, step 0: 1 + 0 + 0; step 2: 0 + 0.5 * 1 + 0.25 * 1.
+    assert (0, 1.0, 3, 3.0) in by_key
+    assert (2, 0.75, 3, 5.0) in by_key
+    # Step 4 of the first batch, completed by two steps of the next (whose steps count from 0).
+    assert (4, 1.75, 3, 2.0) in by_key
+
+
+def test_memory_refuses_a_flat_batch():
+    with pytest.raises(ValueError, match=r"batch \[num_envs, T\]"):
+        _memory().extend(_batch([[0.0, 1.0]]).reshape(-1))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"n_steps": 0}, "dqn.n_steps must be an int >= 1"),
+    ],
+)
+def test_bad_replay_options_are_refused_naming_the_key(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DQNConfig(**kwargs)
 
 
 def test_bad_reward_clip_is_refused_naming_the_key():
@@ -128,3 +197,40 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
     # Score steps are frame counts of the whole run, past the resumed checkpoint's 512.
     steps = [int(line.split(",")[0]) for line in scores.splitlines()]
     assert min(steps) > 512 and max(steps) <= 1024
+
+
+def test_n_step_dueling_teacher_trains_and_loads_back(tmp_path):
+    pytest.importorskip("ale_py")
+    from hybrid_torchrl.algorithms.dqn import load_dqn, train_dqn
+    from hybrid_torchrl.envs.atari import make_gopher_env
+
+    def make_env(num_envs, seed, device="cpu"):
+        return make_gopher_env(
+            num_envs, seed=seed, compact_state=True, max_episode_steps=100, device=device
+        )
+
+    config = DQNConfig(
+        total_frames=512,
+        batch_size=16,
+        update_every=16,
+        buffer_size=2048,
+        learning_starts=256,
+        num_envs=2,
+        frames_per_batch=128,
+        eps_frames=512,
+        hidden=[32, 16],
+        obs_key="state",
+        dueling=True,
+        n_steps=3,
+        reward_clip=1.0,
+        checkpoint_every=256,
+    )
+    actor = train_dqn(make_env, config, tmp_path, progress=False)
+    env = make_env(2, seed=5)
+    loaded = load_dqn(env, tmp_path)
+    td = env.reset()
+    torch.testing.assert_close(
+        loaded(td.clone())["action_value"], actor(td.clone())["action_value"]
+    )
+    assert json.loads((tmp_path / "config.json").read_text())["n_steps"] == 3
+    env.close()

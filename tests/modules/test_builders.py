@@ -123,6 +123,27 @@ def test_q_network_reads_the_obs_key_and_acts_greedily():
     assert out["action_value"].shape == (3, 5)
 
 
+def test_dueling_q_network_is_value_plus_centred_advantage():
+    env = discrete_env()
+    actor = make_q_network(env, obs_key="state", hidden=[16, 8], dueling=True)
+    head = actor.module[0].module.net.net
+    x = torch.randint(0, 5, (3, 7))
+    out = actor(TensorDict({"state": x}, [3]))
+    features = head.features(x.float())
+    advantage, value = head.advantage(features), head.value(features)
+    by_hand = value + advantage - advantage.mean(-1, keepdim=True)
+    torch.testing.assert_close(out["action_value"], by_hand)
+    assert features.shape == (3, 8) and advantage.shape == (3, 5) and value.shape == (3, 1)
+    frames = make_q_network(env, hidden=[32], cnn="nips", dueling=True)
+    out = frames(TensorDict({"observation": torch.zeros(3, 4, 36, 36, dtype=torch.uint8)}, [3]))
+    assert out["action_value"].shape == (3, 5)
+
+
+def test_dueling_head_takes_no_dropout():
+    with pytest.raises(ValueError, match="dueling is a Q-network head: it takes no dropout"):
+        DiscretePolicyNet((7,), 5, hidden=[8], dropout=0.5, dueling=True)
+
+
 def test_student_writes_logits_with_dropout_only_in_training():
     student = make_student((7,), 5, obs_key="state", hidden=[32], dropout=0.5)
     td = TensorDict({"state": torch.ones(200, 7)}, [200])

@@ -101,6 +101,9 @@ class GameReport:
             f"- DQN: {dqn.total_frames} frames, lr {dqn.lr}, batch {dqn.batch_size}, "
             f"gamma {dqn.gamma}, {dqn.loss_function} loss"
             + (", Double DQN" if dqn.double_dqn else "")
+            + (", dueling network" if dqn.dueling else "")
+            + (f", {dqn.n_steps}-step targets" if dqn.n_steps > 1 else "")
+            + f", one update per {dqn.update_every} frames"
             + (f", rewards clipped to ±{dqn.reward_clip:g}" if dqn.reward_clip else "")
             + (f"; its training env only: {teacher_only}" if teacher_only else ""),
             softened_teacher_note(run),

@@ -37,6 +37,8 @@ dqn:
   hidden: [512]
   obs_key: observation
   loss_function: l2
+  n_steps: 1             # Algorithm 1's one-step targets (torchrl's MultiStepTransform for more)
+  dueling: false          # one Q output per action (true: a dueling network's two streams)
   checkpoint_every: 50000
 student:
   alpha: 0.93

@@ -40,6 +40,8 @@ dqn:
   hidden: [512]
   obs_key: observation
   loss_function: l2
+  n_steps: 1             # Algorithm 1's one-step targets (torchrl's MultiStepTransform for more)
+  dueling: false          # one Q output per action (true: a dueling network's two streams)
   reward_clip: 1.0        # DeepMind's DQN: the learner sees rewards clipped to [-1, 1]
   checkpoint_every: 100000
 student:

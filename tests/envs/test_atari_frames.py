@@ -11,6 +11,7 @@ from torchrl.envs.utils import check_env_specs
 
 from hybrid_torchrl.envs.atari import make_gopher_env
 from hybrid_torchrl.envs.atari.frames import (
+    NEAR_COLUMNS,
     STATE_FIELDS,
     STATE_SIZE,
     gopher_state,
@@ -81,7 +82,16 @@ def test_fields_follow_the_sprite_and_hole_detectors(played) -> None:
     # The proxy fills holes it sees: over 400 steps some hole was dug and some was filled.
     assert (depths > 0).any()
     assert torch.isfinite(state).all() and state.abs().max() <= 10
-    assert len(STATE_FIELDS) == STATE_SIZE == 100
+    assert len(STATE_FIELDS) == STATE_SIZE == 121
+    # The egocentric columns are the absolute ones seen from the farmer's column.
+    near = [i for i, name in enumerate(STATE_FIELDS) if name.startswith("hole_depth_near_")]
+    column = torch.floor(farmer_x * 84 / 160)
+    for row in torch.nonzero(seen).flatten()[:50].tolist():
+        for index, offset in zip(near, range(-NEAR_COLUMNS, NEAR_COLUMNS + 1), strict=True):
+            target = int(column[row]) + offset
+            expected = depths[row, target] if 0 <= target < 84 else 0.0
+            assert state[row, index] == expected
+    assert torch.all(state[~seen][:, near] == 0)
 
 
 def test_black_frames_read_as_nothing_seen() -> None:

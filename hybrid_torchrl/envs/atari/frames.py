@@ -107,6 +107,10 @@ def hole_depths(frames: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(hole_depths_np(check_frames(frames)).astype(np.int64))
 
 
+NEAR_COLUMNS = 10
+"""Frame columns either side of the farmer's in the state's egocentric view of the holes (10
+columns: 19 screen pixels; the shovel reaches about 2)."""
+
 STATE_FIELDS = (
     "farmer_x",
     "farmer_missing",
@@ -117,6 +121,7 @@ STATE_FIELDS = (
     "gopher_surfaced",
     "gopher_minus_farmer_x",
     *(f"last_action_{name}" for name in GOPHER_ACTIONS),
+    *(f"hole_depth_near_{offset}" for offset in range(-NEAR_COLUMNS, NEAR_COLUMNS + 1)),
     *(f"hole_depth_{column}" for column in range(FRAME_SIZE)),
 )
 """What :func:`gopher_state` writes, in order."""
@@ -142,8 +147,13 @@ def gopher_state(
         sprite is not seen, with a 1 in its ``*_missing`` field), the gopher's x change since
         the previous frame in units of 16 pixels, its mean row in the ground band (0 at the
         surface, 1 at the bottom), a 1 when it has surfaced, the gopher's x minus the farmer's,
-        the last action one-hot, and the depth of the hole in each of the 84 frame columns
-        (0 to 1, 1 = open to the surface).
+        the last action one-hot, the depths of the holes in the farmer's frame column and the
+        :data:`NEAR_COLUMNS` either side (0 off screen, or when he is not seen), and the depth
+        of the hole in each of the 84 frame columns (0 to 1, 1 = open to the surface).
+
+        The egocentric columns repeat what the 84 columns hold, seen from the farmer: whether
+        the shovel is over an open hole is then one input, where from the absolute columns an
+        MLP would first have to learn to match his x against 84 positions.
     """
     stacks = check_frames(stacks)
     if stacks.ndim < 3 or stacks.shape[-3] < 2:
@@ -180,15 +190,22 @@ def gopher_state(
                 f"last_action has {last_action.shape[0]} entries for {len(stacks)} stacks"
             )
         actions[np.arange(len(stacks)), last_action] = 1.0
+    depths = hole_depths_np(newest).astype(np.float32) / OPEN_HOLE_DEPTH
     state = np.concatenate(
-        [
-            np.stack(fields, 1).astype(np.float32),
-            actions,
-            hole_depths_np(newest).astype(np.float32) / OPEN_HOLE_DEPTH,
-        ],
+        [np.stack(fields, 1).astype(np.float32), actions, _near_farmer(depths, farmer_x), depths],
         1,
     )
     return torch.from_numpy(state).reshape(*batch, STATE_SIZE)
+
+
+def _near_farmer(depths: np.ndarray, farmer_x: np.ndarray) -> np.ndarray:
+    """``depths [N, 84]`` at the columns ``-NEAR_COLUMNS..NEAR_COLUMNS`` around the farmer's."""
+    padded = np.pad(depths, ((0, 0), (NEAR_COLUMNS, NEAR_COLUMNS)))
+    column = np.floor(np.nan_to_num(farmer_x, nan=-1.0) * (FRAME_SIZE / RAW_WIDTH)).astype(np.int64)
+    seen = (column >= 0) & (column < FRAME_SIZE)
+    offsets = np.arange(2 * NEAR_COLUMNS + 1)
+    near = np.take_along_axis(padded, np.clip(column, 0, FRAME_SIZE - 1)[:, None] + offsets, 1)
+    return np.where(seen[:, None], near, np.float32(0.0)).astype(np.float32)
 
 
 class GopherStateTransform(Transform):
@@ -200,7 +217,7 @@ class GopherStateTransform(Transform):
         >>> from hybrid_torchrl.envs.atari import make_gopher_env
         >>> env = TransformedEnv(make_gopher_env(2, seed=0), GopherStateTransform())
         >>> env.rollout(3)["next", "state"].shape
-        torch.Size([2, 3, 100])
+        torch.Size([2, 3, 121])
     """
 
     def __init__(self, in_key: str = "observation", out_key: str = "state") -> None:

@@ -1,11 +1,13 @@
 # Trains on 2 CPU cores. What differs from the paper, and why:
 # - the DQN teacher sees the compact state that hybrid_torchrl.envs.atari.frames reads off the
-#   frames (farmer, gopher, the depth of every hole, the last action: 100 numbers) through an
-#   MLP, as the Apple game's cpu teacher sees its compact state: a Nature-CNN update costs tens
-#   of milliseconds of a CPU core, too many for a frame teacher to learn within the budget;
-# - for that teacher: Double DQN, the Huber loss, and a lost carrot is terminal while it trains
-#   (DeepMind's DQN training conventions); recording and evaluation play whole games;
-# - every 50k frames the greedy teacher plays 16 validation games (seeds apart from the
+#   frames (farmer, gopher, the depth of every hole, the same seen from the farmer, the last
+#   action: 121 numbers) through an MLP, as the Apple game's cpu teacher sees its compact state:
+#   a Nature-CNN update costs tens of milliseconds of a CPU core, too many for a frame teacher
+#   to learn within the budget;
+# - for that teacher: Double DQN, a dueling head and 3-step targets (parts of Rainbow), the Huber
+#   loss, and a lost carrot is terminal while it trains (DeepMind's DQN training conventions);
+#   recording and evaluation play whole games;
+# - every 200k frames the greedy teacher plays 16 validation games (seeds apart from the
 #   evaluation's) and the best network is kept, because DQN's greedy score swings from one
 #   stretch of training to the next;
 # - the students see 4 stacked 84x84 frames, as in the paper, through the smaller torso of the
@@ -23,23 +25,25 @@ env:
   teacher_game:
     terminal_on_life_loss: true
 dqn:
-  total_frames: 400000
+  total_frames: 1000000
   lr: 5.0e-4
   batch_size: 128
-  update_every: 4
-  buffer_size: 200000
+  update_every: 16
+  buffer_size: 1000000
   learning_starts: 10000
   eps_end: 0.02
-  eps_frames: 150000
-  target_update_interval: 1000
-  num_envs: 8
-  frames_per_batch: 512
+  eps_frames: 250000
+  target_update_interval: 2500
+  num_envs: 16
+  frames_per_batch: 1024
   hidden: [256, 256]
   obs_key: state
   loss_function: smooth_l1
   double_dqn: true
-  checkpoint_every: 50000
-  eval_every: 50000
+  dueling: true
+  n_steps: 3
+  checkpoint_every: 100000
+  eval_every: 200000
   eval_episodes: 16
 student:
   epochs: 3
@@ -50,17 +54,20 @@ evaluation:
   episodes: 30
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
-  dqn.total_frames: "cpu budget: the compact-state MLP teacher trains in minutes"
+  dqn.total_frames: "cpu budget: 1M frames of the compact-state MLP teacher take about 25 minutes on 2 cores"
   dqn.lr: "cpu budget: the MLP teacher takes larger steps than Table I's CNN"
-  dqn.batch_size: "cpu budget: fewer, larger updates"
+  dqn.batch_size: "cpu budget: fewer, larger updates (128 transitions per 16 frames samples each transition 8 times, as Table I's 32 per 4 frames does)"
+  dqn.update_every: "128 transitions per 16 frames: Table I's replay ratio (32 per 4 frames) in fewer, larger updates"
   dqn.loss_function: "DeepMind's DQN training convention (Huber loss) for the compact-state teacher"
-  dqn.buffer_size: "cpu budget: scaled with the 400k frames of training"
   dqn.eps_end: "cpu budget: scaled with the shorter training"
-  dqn.eps_frames: "cpu budget: scaled with the 400k frames of training"
-  dqn.obs_key: "cpu budget: a Nature-CNN update costs tens of ms of a CPU core; the teacher sees the 100-number compact state read off the frames"
+  dqn.eps_frames: "cpu budget: a quarter of the 1M frames of training"
+  dqn.obs_key: "cpu budget: a Nature-CNN update costs tens of ms of a CPU core; the teacher sees the 121-number compact state read off the frames"
   dqn.double_dqn: "Double DQN (van Hasselt et al., 2016) for the compact-state teacher"
-  dqn.target_update_interval: "cpu budget: scaled with the shorter training"
+  dqn.dueling: "a dueling head (Wang et al., 2016), one of Rainbow's parts (Hessel et al., 2018), for the compact-state teacher"
+  dqn.n_steps: "3-step targets, Rainbow's (Hessel et al., 2018): a filled hole's reward reaches the steps that walked to it sooner"
+  dqn.target_update_interval: "DeepMind's 10,000 updates of 4 frames: 40,000 frames, here 2,500 updates of 16"
   dqn.hidden: "an MLP over the compact state (no CNN)"
+  dqn.num_envs: "16 games at once: ale-py's vector env steps them in one call, halving the Python cost per frame of 8"
   dqn.eval_every: "DQN's greedy score swings from one stretch of training to the next: the best of the validation games is kept"
   student.lr: "cpu budget: 3 epochs instead of 20"
   student.epochs: "cpu budget: 3 epochs over the paper's 50,000 / 5,000 split"

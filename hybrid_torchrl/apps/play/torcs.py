@@ -538,11 +538,21 @@ def play_episodes(
     return summaries
 
 
+DEFAULT_OBSTACLES = 3
+"""Parked cars of a recorded session: the number every TORCS profile races with, so that a
+person's recording fits the experiment it is given to (``reproduce torcs --human PATH``)."""
+
+
 def add_play_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``play torcs`` beyond the dispatcher's ``--record/--episodes/--seed``."""
     parser.add_argument("--track", default=DEFAULT_TRACK)
     parser.add_argument("--car", default=DEFAULT_CAR)
-    parser.add_argument("--obstacles", type=int, default=0, help="parked cars on the track (0-9)")
+    parser.add_argument(
+        "--obstacles",
+        type=int,
+        default=DEFAULT_OBSTACLES,
+        help=f"parked cars on the track (0-9; default {DEFAULT_OBSTACLES}, as the experiment's)",
+    )
     parser.add_argument(
         "--seconds", type=float, default=60.0, help="episode length in simulated seconds"
     )
@@ -674,7 +684,7 @@ def play(args: argparse.Namespace) -> int:
         )
     track = getattr(args, "track", DEFAULT_TRACK)
     car = getattr(args, "car", DEFAULT_CAR)
-    obstacles = getattr(args, "obstacles", 0)
+    obstacles = getattr(args, "obstacles", DEFAULT_OBSTACLES)
     seconds = getattr(args, "seconds", 60.0)
     episodes = getattr(args, "episodes", 0)
     if not isinstance(episodes, int) or episodes < 0:

@@ -330,6 +330,16 @@ def test_play_options_reach_the_command():
     assert args.func is torcs_play.play
 
 
+@pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])
+def test_a_session_parks_the_cars_the_experiment_races_with(profile):
+    from hybrid_torchrl.experiments.config import load_config
+
+    parser = argparse.ArgumentParser()
+    play_cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["play", "torcs", "--record", "x"])
+    assert args.obstacles == load_config("torcs", profile).env.obstacles == 3
+
+
 # ---- the recording loop with a scripted driver ---------------------------------------------------
 
 

@@ -125,43 +125,47 @@ def test_bad_loss_or_network_is_refused_naming_the_key(kwargs, message):
         DQNConfig(**kwargs)
 
 
+def _make_state_env(num_envs, seed, device="cpu"):
+    from hybrid_torchrl.envs.atari import make_gopher_env
+
+    # 100-step episodes: longer than a collected batch (64 steps per game).
+    return make_gopher_env(
+        num_envs,
+        seed=seed,
+        compact_state=True,
+        terminal_on_life_loss=True,
+        max_episode_steps=100,
+        device=device,
+    )
+
+
+def _state_teacher_config(**overrides) -> DQNConfig:
+    settings = {
+        "batch_size": 16,
+        "update_every": 16,
+        "buffer_size": 2048,
+        "learning_starts": 256,
+        "num_envs": 2,
+        "frames_per_batch": 128,
+        "eps_frames": 512,
+        "hidden": [32],
+        "obs_key": "state",
+        "loss_function": "smooth_l1",
+        "double_dqn": True,
+        "reward_clip": 1.0,
+        "checkpoint_every": 256,
+        "eval_every": 512,
+        "eval_episodes": 2,
+    }
+    return DQNConfig(**{**settings, **overrides})
+
+
 def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
     pytest.importorskip("ale_py")
-    from functools import partial
-
     from hybrid_torchrl.algorithms.dqn import load_dqn, train_dqn
-    from hybrid_torchrl.envs.atari import make_gopher_env
     from hybrid_torchrl.trainers.checkpoint import load_checkpoint
 
-    def make_env(num_envs, seed, device="cpu"):
-        # 100-step episodes: longer than a collected batch (64 steps per game).
-        return make_gopher_env(
-            num_envs,
-            seed=seed,
-            compact_state=True,
-            terminal_on_life_loss=True,
-            max_episode_steps=100,
-            device=device,
-        )
-
-    config = partial(
-        DQNConfig,
-        batch_size=16,
-        update_every=16,
-        buffer_size=2048,
-        learning_starts=256,
-        num_envs=2,
-        frames_per_batch=128,
-        eps_frames=512,
-        hidden=[32],
-        obs_key="state",
-        loss_function="smooth_l1",
-        double_dqn=True,
-        reward_clip=1.0,
-        checkpoint_every=256,
-        eval_every=512,
-        eval_episodes=2,
-    )
+    make_env, config = _make_state_env, _state_teacher_config
     train_dqn(make_env, config(total_frames=512), tmp_path, progress=False)
     first = load_checkpoint(tmp_path / "checkpoint.pt")
     # Updates start with the batch that reaches learning_starts: 3 batches of 128 frames, 8 each.
@@ -202,28 +206,10 @@ def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):
 def test_n_step_dueling_teacher_trains_and_loads_back(tmp_path):
     pytest.importorskip("ale_py")
     from hybrid_torchrl.algorithms.dqn import load_dqn, train_dqn
-    from hybrid_torchrl.envs.atari import make_gopher_env
 
-    def make_env(num_envs, seed, device="cpu"):
-        return make_gopher_env(
-            num_envs, seed=seed, compact_state=True, max_episode_steps=100, device=device
-        )
-
-    config = DQNConfig(
-        total_frames=512,
-        batch_size=16,
-        update_every=16,
-        buffer_size=2048,
-        learning_starts=256,
-        num_envs=2,
-        frames_per_batch=128,
-        eps_frames=512,
-        hidden=[32, 16],
-        obs_key="state",
-        dueling=True,
-        n_steps=3,
-        reward_clip=1.0,
-        checkpoint_every=256,
+    make_env = _make_state_env
+    config = _state_teacher_config(
+        total_frames=512, hidden=[32, 16], dueling=True, n_steps=3, eval_every=0
     )
     actor = train_dqn(make_env, config, tmp_path, progress=False)
     env = make_env(2, seed=5)

@@ -9,9 +9,11 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch.compiler import is_compiling
+from torch.nn.modules import module as _torch_module
 from torchrl.objectives import LossModule
+from torchrl.objectives import common as _torchrl_loss_common
 
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.objectives.common import (
@@ -27,6 +29,94 @@ from hybrid_torchrl.objectives.common import (
 )
 
 _NAME = "MixedGAILLoss"
+_ROLES = ("policy", "rl_expert", "human")
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What ``forward`` reads and writes, derived once from the loss's settings.
+
+    ``state`` is what it was derived from (the configurable keys, the network's keys, ``alpha``,
+    ``use_grad_penalty``): a plan is rebuilt whenever that changes, so :meth:`set_keys` (or
+    setting a key or ``alpha`` by hand) takes effect on the next call, while an unchanged loss
+    compares one tuple per call instead of deriving its keys again (``in_keys`` is also read by
+    :func:`~tensordict.nn.dispatch` on every call).
+
+    ``sources``: ``(role, group key, weight)`` per source, in the order the pairs are laid out.
+    ``entries``: the network's input keys, read from every group. ``direct``: whether the network
+    is a plain :class:`~tensordict.nn.TensorDictModule` writing only the logits, which the loss
+    then calls on the concatenated tensors themselves (see ``MixedGAILLoss._discriminate``).
+    """
+
+    state: tuple
+    sources: tuple[tuple[str, NestedKey, float], ...]
+    entries: tuple[NestedKey, ...]
+    logits_key: NestedKey
+    direct: bool
+    in_keys: tuple[tuple[str, ...], ...]
+    out_keys: tuple[str, ...]
+
+
+def _direct_call(network: TensorDictModule, logits_key: NestedKey) -> bool:
+    """Whether calling ``network.module(*tensors)`` is all that ``network(tensordict)`` does.
+
+    True for a :class:`~tensordict.nn.TensorDictModule` (or a subclass that keeps its
+    ``forward``, such as torchrl's ``ValueOperator``) that passes its inputs positionally to
+    ``module`` and writes one output, the logits. Module hooks are checked on every call
+    (:func:`_has_hooks`), since they can be added at any time.
+    """
+    cls = type(network)
+    return (
+        isinstance(network, TensorDictModule)
+        and cls.forward is TensorDictModule.forward
+        and cls._call_module is TensorDictModule._call_module
+        and cls.__call__ is torch.nn.Module.__call__
+        and getattr(network, "_kwargs", None) is None
+        and getattr(network, "method", None) is None
+        and not getattr(network, "method_kwargs", None)
+        and list(network.out_keys_source) == [unravel_key(logits_key)]
+    )
+
+
+# torch's registries of global module hooks (torch.nn.modules.module.register_module_*_hook),
+# dicts filled in place; an empty stand-in where a torch version names them differently.
+_GLOBAL_HOOKS = tuple(
+    getattr(_torch_module, name, {})
+    for name in (
+        "_global_forward_hooks",
+        "_global_forward_pre_hooks",
+        "_global_backward_hooks",
+        "_global_backward_pre_hooks",
+    )
+)
+
+
+def _has_hooks(network: torch.nn.Module) -> bool:
+    """Whether calling ``network`` would run hooks (its own or global ones) beside ``forward``."""
+    return bool(
+        network._forward_hooks
+        or network._forward_pre_hooks
+        or network._backward_hooks
+        or network._backward_pre_hooks
+        or any(_GLOBAL_HOOKS)
+    )
+
+
+def _drop_target_updater_check(loss: LossModule) -> None:
+    """Removes the forward pre-hook by which every torchrl loss warns, on each call, about target
+    networks that no target-network updater was attached to.
+
+    This loss has no target network (neither layout of :func:`register_network` creates one:
+    every network is marked as needing no updater), so the check can never warn; as any
+    pre-hook, though, it sends every call through the slow path of
+    :meth:`torch.nn.Module.__call__`. A loss with a network that awaits an updater keeps it.
+    """
+    check = getattr(_torchrl_loss_common, "_updater_check_forward_prehook", None)
+    if check is None or not all(loss._has_update_associated.values()):
+        return
+    for handle, hook in list(loss._forward_pre_hooks.items()):
+        if hook is check:
+            del loss._forward_pre_hooks[handle]
 
 
 @dataclass
@@ -36,22 +126,25 @@ class _PairLayout:
     ``sign`` and ``coef`` (``[B]``) turn Eq. (1) into ``sum(coef * softplus(sign * x))``.
 
     The diagnostics are sums over pairs of the per-pair statistics ``[x > 0, D, H(D)]``, laid
-    end to end (``[3B]``): ``weight`` (``[2S + 1, 3B]``, entries 0 and +-1) and ``offset`` give,
-    in one product, each source's count of correct pairs (a policy pair is right when
-    ``x <= 0``: ``n_i - sum(x > 0)``; an expert pair when ``x > 0``), each source's sum of D and
-    the sum of the entropies over all pairs; dividing by ``counts`` gives exact means (an
-    accuracy of 1 stays 1). ``balance`` (``[S]``) weighs the per-source accuracies into the
-    balanced one. Small matrices, so one product costs less than the dozen small ops of
-    per-source means, which dominate an update of a small discriminator on the CPU.
+    end to end (``[3B]``, all of the logits' dtype): ``weight`` (``[2S + 2, 3B]``) and ``offset``
+    give, in one product, each source's count of correct pairs (a policy pair is right when
+    ``x <= 0``: ``n_i - sum(x > 0)``; an expert pair when ``x > 0``), each source's sum of D, the
+    sum of the entropies over all pairs and, in the last row, the balanced accuracy
+    ``sum_i balance_i acc_i`` written out over the pairs (``balance_i / n_i`` times source
+    ``i``'s row; count 1). Dividing by ``counts`` gives exact per-source means (an accuracy of 1
+    stays 1). ``keys`` names the rows' results in order. Small matrices, so one product costs
+    less than the dozen small ops of per-source means, which dominate an update of a small
+    discriminator on the CPU.
     """
 
     names: list[str]
+    keys: tuple[str, ...]
     sign: torch.Tensor
     coef: torch.Tensor
     weight: torch.Tensor
     offset: torch.Tensor
     counts: torch.Tensor
-    balance: torch.Tensor | None
+    zero: torch.Tensor
 
     @classmethod
     def build(
@@ -72,35 +165,48 @@ class _PairLayout:
         else:
             coef = weights
         sign = [1.0 if n == "policy" else -1.0 for n in names]
-        # Rows: correct pairs per source, sum of D per source, sum of entropies over all pairs.
-        weight = torch.zeros(2 * n_sources + 1, 3 * total, **to)
+        offset = [
+            float(n) if name == "policy" else 0.0 for name, n in zip(names, sizes, strict=True)
+        ]
+        expert = [w if n != "policy" else 0.0 for n, w in zip(names, weights, strict=True)]
+        # The balanced accuracy's weight on each source's accuracy; none without expert weight.
+        balanced = sum(expert) > 0
+        balance = [
+            0.5 if n == "policy" else 0.5 * w / sum(expert) if balanced else 0.0
+            for n, w in zip(names, expert, strict=True)
+        ]
+        # Rows: correct pairs per source, sum of D per source, sum of entropies over all pairs,
+        # the balanced accuracy.
+        weight = torch.zeros(2 * n_sources + 1 + balanced, 3 * total, **to)
         start = 0
         for i, size in enumerate(sizes):
             weight[i, start : start + size] = -sign[i]
             weight[n_sources + i, total + start : total + start + size] = 1.0
             start += size
         weight[2 * n_sources, 2 * total :] = 1.0
-        offset = [
-            float(size) if n == "policy" else 0.0 for n, size in zip(names, sizes, strict=True)
+        counts = [*sizes, *sizes, total]
+        keys = [
+            *(f"disc_acc_{name}" for name in names),
+            *(f"disc_mean_d_{name}" for name in names),
+            "disc_entropy",
         ]
-        expert = [w if n != "policy" else 0.0 for n, w in zip(names, weights, strict=True)]
-        balance = None
-        if sum(expert) > 0:
-            balance = torch.tensor(
-                [
-                    0.5 if n == "policy" else 0.5 * w / sum(expert)
-                    for n, w in zip(names, expert, strict=True)
-                ],
-                **to,
-            )
+        if balanced:
+            for i, size in enumerate(sizes):
+                weight[-1] += (balance[i] / size) * weight[i]
+            offset.append(sum(b * o / n for b, o, n in zip(balance, offset, sizes, strict=True)))
+            counts.append(1)
+            keys.append("disc_acc")
         return cls(
             names=names,
+            keys=tuple(keys),
             sign=per_pair(sign),
             coef=per_pair(coef),
             weight=weight,
-            offset=torch.tensor([*offset, *([0.0] * (n_sources + 1))], **to),
-            counts=torch.tensor([*sizes, *sizes, total], **to),
-            balance=balance,
+            offset=torch.tensor(
+                [*offset[:n_sources], *([0.0] * (n_sources + 1)), *offset[n_sources:]], **to
+            ),
+            counts=torch.tensor(counts, **to),
+            zero=torch.zeros((), **to),
         )
 
 
@@ -166,6 +272,10 @@ class MixedGAILLoss(LossModule):
     ``"disc_acc_human"`` (fraction of logits ``> 0``), ``"disc_acc"`` (balanced:
     ``(acc_policy + acc_expert) / 2`` with ``acc_expert`` the alpha-weighted expert accuracy),
     ``"disc_mean_d_<source>"`` (mean D per source) and ``"disc_entropy"`` (mean Bernoulli entropy).
+    The diagnostics are named by the source's role, not by its key: after
+    ``set_keys(human="human_proxy")`` the human pairs are read from ``"human_proxy"`` and their
+    accuracy is still ``"disc_acc_human"``, as torchrl's ``loss_*`` keys do not follow
+    :meth:`set_keys` either, so that hooks and dashboards keep their names.
 
     Examples:
         >>> import torch
@@ -240,39 +350,64 @@ class MixedGAILLoss(LossModule):
             self, discriminator_network, "discriminator_network", functional=functional
         )
         self._layouts: dict[tuple, _PairLayout] = {}
+        self._plan: _Plan | None = None
+        _drop_target_updater_check(self)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
+    def _current_plan(self) -> _Plan:
+        keys = self.tensor_keys
+        network = self.discriminator_network
+        state = (
+            keys.policy,
+            keys.rl_expert,
+            keys.human,
+            keys.observation,
+            keys.action,
+            keys.d_logits,
+            tuple(network.in_keys),
+            tuple(network.out_keys_source),
+            self.alpha,
+            self.use_grad_penalty,
+        )
+        plan = self._plan
+        if plan is not None and plan.state == state:
+            return plan
+        weights = {"policy": 1.0, "rl_expert": self.alpha, "human": 1 - self.alpha}
+        # The sources a keyword call passes: a weight-0 source is left out (a TensorDict input
+        # may still hold it, and then its pairs and diagnostics are computed all the same).
+        used = [role for role in _ROLES if weights[role] > 0 or role == "policy"]
+        pair = (keys.observation, keys.action)
+        out_keys = ["loss_discriminator", *(["loss_gp"] if self.use_grad_penalty else [])]
+        plan = _Plan(
+            state=state,
+            sources=tuple((role, getattr(keys, role), weights[role]) for role in _ROLES),
+            entries=tuple(network.in_keys),
+            logits_key=keys.d_logits,
+            direct=_direct_call(network, keys.d_logits),
+            in_keys=tuple(join_keys(getattr(keys, role), key) for role in used for key in pair),
+            out_keys=(
+                *out_keys,
+                "disc_acc",
+                *(f"disc_acc_{role}" for role in used),
+                *(f"disc_mean_d_{role}" for role in used),
+                "disc_entropy",
+            ),
+        )
+        if not is_compiling():
+            # Traced as constants under torch.compile, where a cache would be a side effect.
+            self._plan = plan
+        return plan
+
     @property
     def in_keys(self) -> list[tuple[str, ...]]:
-        keys = self.tensor_keys
-        pair = (keys.observation, keys.action)
-        groups = [keys.policy]
-        if self.alpha > 0:
-            groups.append(keys.rl_expert)
-        if self.alpha < 1:
-            groups.append(keys.human)
-        return [join_keys(group, key) for group in groups for key in pair]
+        return list(self._current_plan().in_keys)
 
     @property
     def out_keys(self) -> list[str]:
         """The output keys for an input holding the groups of :attr:`in_keys`."""
-        keys = ["loss_discriminator"]
-        if self.use_grad_penalty:
-            keys.append("loss_gp")
-        sources = ["policy"]
-        if self.alpha > 0:
-            sources.append("rl_expert")
-        if self.alpha < 1:
-            sources.append("human")
-        return [
-            *keys,
-            "disc_acc",
-            *(f"disc_acc_{source}" for source in sources),
-            *(f"disc_mean_d_{source}" for source in sources),
-            "disc_entropy",
-        ]
+        return list(self._current_plan().out_keys)
 
     def discriminator_logits(self, pairs: TensorDictBase) -> torch.Tensor:
         """Runs the discriminator on a batch of pairs and returns logits of shape ``[B]``."""
@@ -282,58 +417,95 @@ class MixedGAILLoss(LossModule):
         key = self.tensor_keys.d_logits
         with network_parameters(self, "discriminator_network"):
             out = self.discriminator_network(pairs)
-        batch = pairs.batch_size[0]
-        if not validate:
-            return out.get(key).reshape(batch)
-        logits = require(out, key, group_name="discriminator output", loss_name=_NAME)
-        if logits.shape not in ((batch,), (batch, 1)):
-            raise ValueError(
-                f"{_NAME}: {key!r} must have shape [B] or [B, 1] with B={batch}, "
-                f"got {tuple(logits.shape)}"
-            )
+        if validate:
+            logits = require(out, key, group_name="discriminator output", loss_name=_NAME)
+        else:
+            logits = out.get(key)
+        return self._checked_logits(logits, pairs.batch_size[0], validate)
+
+    def _checked_logits(self, logits: torch.Tensor, batch: int, validate: bool) -> torch.Tensor:
+        if validate:
+            if not isinstance(logits, torch.Tensor):
+                raise ValueError(
+                    f"{_NAME}: the discriminator's {self.tensor_keys.d_logits!r} must be a "
+                    f"tensor, got {type(logits).__name__}"
+                )
+            if logits.shape not in ((batch,), (batch, 1)):
+                raise ValueError(
+                    f"{_NAME}: {self.tensor_keys.d_logits!r} must have shape [B] or [B, 1] with "
+                    f"B={batch}, got {tuple(logits.shape)}"
+                )
         return logits.reshape(batch)
 
-    def _groups(
-        self, tensordict: TensorDictBase, validate: bool
-    ) -> dict[str, tuple[TensorDictBase, float]]:
-        keys = self.tensor_keys
-        weights = {"policy": 1.0, "rl_expert": self.alpha, "human": 1 - self.alpha}
-        groups = {}
-        for name, weight in weights.items():
-            key = getattr(keys, name)
-            group = source_group(tensordict, key, weight=weight, loss_name=_NAME, validate=validate)
-            if group is not None:
-                groups[name] = (group, weight)
-        return groups
+    def _discriminate(
+        self, plan: _Plan, tensors: list[torch.Tensor], batch: int, validate: bool
+    ) -> torch.Tensor:
+        """The discriminator's logits ``[B]`` on the concatenated input tensors.
 
-    def _pairs(self, groups: dict[str, tuple[TensorDictBase, float]], validate: bool) -> TensorDict:
-        """Every group's pairs, concatenated in the order of ``groups``."""
-        in_keys = self.discriminator_network.in_keys
-        values = {key: [] for key in in_keys}
-        for name, (group, _) in groups.items():
-            for key in in_keys:
-                if validate:
-                    values[key].append(
-                        require(
-                            group, key, group_name=getattr(self.tensor_keys, name), loss_name=_NAME
-                        )
-                    )
-                else:
-                    values[key].append(group.get(key))
-        total = sum(group.batch_size[0] for group, _ in groups.values())
-        pairs = TensorDict(batch_size=[total])
-        for key in in_keys:
-            pairs.set(key, torch.cat(values[key]))
-        return pairs
+        A plain TensorDictModule (``plan.direct``) would read these tensors back from a
+        TensorDict built for it, call its module on them and write the logits into a new
+        TensorDict. With no hooks to run around it, the loss calls the module on the tensors
+        itself: the same call of the same module, without the two TensorDicts and the key
+        handling. Any other network (a TensorDictSequential, a subclass with its own
+        ``forward``, a module with hooks) is called on a TensorDict of the pairs as before.
+        """
+        network = self.discriminator_network
+        params = self.discriminator_network_params  # None unless functional
+        if params is None:
+            logits = self._run_network(plan, network, tensors, batch, validate)
+        else:
+            with params.to_module(network):
+                logits = self._run_network(plan, network, tensors, batch, validate)
+        return self._checked_logits(logits, batch, validate)
+
+    @staticmethod
+    def _run_network(
+        plan: _Plan,
+        network: TensorDictModule,
+        tensors: list[torch.Tensor],
+        batch: int,
+        validate: bool,
+    ) -> torch.Tensor:
+        if plan.direct and not _has_hooks(network):
+            logits = network.module(*tensors)
+            if not isinstance(logits, torch.Tensor):
+                # What the TensorDictModule would write at its one output key.
+                if isinstance(logits, tuple) and len(logits) == 1:
+                    logits = logits[0]
+                elif isinstance(logits, dict | TensorDictBase):
+                    logits = logits.get(network.out_keys_source[0], logits)
+            return logits
+        pairs = TensorDict(batch_size=[batch])
+        for entry, tensor in zip(plan.entries, tensors, strict=True):
+            pairs.set(entry, tensor)
+        out = network(pairs)
+        if validate:
+            return require(out, plan.logits_key, group_name="discriminator output", loss_name=_NAME)
+        return out.get(plan.logits_key)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        plan = self._current_plan()
         validate = validating(self)
-        groups = self._groups(tensordict, validate)
-        names = list(groups)
-        sizes = [groups[name][0].batch_size[0] for name in names]
+        groups: dict[str, tuple[TensorDictBase, float]] = {}
+        names, sizes = [], []
+        columns: list[list[torch.Tensor]] = [[] for _ in plan.entries]
+        for role, key, weight in plan.sources:
+            group = source_group(tensordict, key, weight=weight, loss_name=_NAME, validate=validate)
+            if group is None:
+                continue
+            for column, entry in zip(columns, plan.entries, strict=True):
+                column.append(
+                    require(group, entry, group_name=key, loss_name=_NAME)
+                    if validate
+                    else group.get(entry)
+                )
+            groups[role] = (group, weight)
+            names.append(role)
+            sizes.append(group.batch_size[0])
         # One discriminator pass over every pair keeps batch-norm statistics and speed sane.
-        logits = self._logits(self._pairs(groups, validate), validate)
+        tensors = [column[0] if len(column) == 1 else torch.cat(column) for column in columns]
+        logits = self._discriminate(plan, tensors, sum(sizes), validate)
 
         # Eq. (1) as one weighted sum over all pairs: BCE(x, 0) = softplus(x) for policy pairs,
         # BCE(x, 1) = softplus(-x) for expert pairs, each pair weighted by its source's weight
@@ -349,7 +521,7 @@ class MixedGAILLoss(LossModule):
         out = {"loss_discriminator": loss}
         if self.use_grad_penalty:
             out["loss_gp"] = self._gradient_penalty(groups)
-        out.update(self._diagnostics(layout, logits.detach()))
+        self._diagnostics(layout, logits.detach(), out)
         return TensorDict(out, batch_size=[])
 
     def _layout(self, names: list[str], sizes: list[int], like: torch.Tensor) -> _PairLayout:
@@ -357,7 +529,7 @@ class MixedGAILLoss(LossModule):
             # Traced once into the graph as constants; a cache would be a side effect to trace.
             return _PairLayout.build(names, sizes, self.alpha, self.reduction, like)
         # Batches of one run keep their sizes: the per-pair constants are built once per layout.
-        key = (tuple(names), tuple(sizes), like.device, like.dtype)
+        key = (tuple(names), tuple(sizes), like.device, like.dtype, self.alpha, self.reduction)
         layout = self._layouts.get(key)
         if layout is None:
             if len(self._layouts) >= 8:
@@ -367,23 +539,18 @@ class MixedGAILLoss(LossModule):
             )
         return layout
 
-    def _diagnostics(self, layout: _PairLayout, logits: torch.Tensor) -> dict[str, torch.Tensor]:
-        # Per pair: x > 0, D and the Bernoulli entropy softplus(x) - x D (fn.bernoulli_entropy,
-        # reusing D); one product with the layout's rows sums them per source.
+    def _diagnostics(
+        self, layout: _PairLayout, logits: torch.Tensor, out: dict[str, torch.Tensor]
+    ) -> None:
+        # Per pair: x > 0 (heaviside: as a float, since a boolean in the cat below costs a
+        # conversion several times the other ops; x = 0 gives 0), D and the Bernoulli entropy
+        # softplus(x) - x D (fn.bernoulli_entropy, reusing D); one product with the layout's
+        # rows sums them per source and weighs the accuracies into the balanced one.
         d = torch.sigmoid(logits)
         entropy = torch.addcmul(F.softplus(logits), logits, d, value=-1)
-        stats = torch.cat([logits > 0, d, entropy])  # the booleans promoted to logits.dtype
+        stats = torch.cat([torch.heaviside(logits, layout.zero), d, entropy])
         means = torch.addmv(layout.offset, layout.weight, stats) / layout.counts
-        values = means.unbind()
-        n_sources = len(layout.names)
-        out = {}
-        for i, name in enumerate(layout.names):
-            out[f"disc_acc_{name}"] = values[i]
-            out[f"disc_mean_d_{name}"] = values[n_sources + i]
-        if layout.balance is not None:
-            out["disc_acc"] = torch.dot(layout.balance, means[:n_sources])
-        out["disc_entropy"] = values[-1]
-        return out
+        out.update(zip(layout.keys, means.unbind(), strict=True))
 
     def _gradient_penalty(self, groups: dict[str, tuple[TensorDictBase, float]]) -> torch.Tensor:
         keys = self.tensor_keys

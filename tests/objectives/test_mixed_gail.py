@@ -1,6 +1,8 @@
 from __future__ import annotations
 
+import copy
 import math
+from unittest import mock
 
 import pytest
 import torch
@@ -9,6 +11,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.objectives import GAILLoss
 
 from hybrid_torchrl.objectives import MixedGAILLoss
+from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook
 
 OBS, ACT = 5, 2
 
@@ -223,3 +226,109 @@ def test_discriminator_learns_to_separate():
         out["loss_discriminator"].backward()
         optim.step()
     assert out["disc_acc"] > 0.95
+
+
+def test_diagnostics_are_named_by_role_after_set_keys():
+    """set_keys renames where the pairs are read, not the outputs: ``disc_acc_human`` stays
+    ``disc_acc_human`` when the human pairs sit at ``"human_proxy"`` (as torchrl's ``loss_*``
+    keys do not follow set_keys), so hooks and dashboards keep their names; out_keys agree."""
+    data = batch()
+    renamed = TensorDict({"policy": data["policy"], "rl_expert": data["rl_expert"]}, [])
+    renamed["human_proxy"] = data["human"]
+    loss = MixedGAILLoss(disc(), alpha=0.5)
+    expected = loss(data)
+    loss.set_keys(human="human_proxy")
+    out = loss(renamed)
+    assert set(out.keys()) == set(loss.out_keys) == set(expected.keys())
+    assert not any("proxy" in key for key in out.keys())
+    assert ("human_proxy", "observation") in loss.in_keys
+    for key in expected.keys():
+        torch.testing.assert_close(out[key], expected[key], msg=key)
+    hook = DiscriminatorAccuracyHook()
+    assert {"disc/acc_human", "disc/mean_d_human"} <= set(hook(out))
+    with pytest.raises(ValueError, match="'human_proxy'"):
+        loss(data)  # no "human_proxy" group
+
+
+def test_settings_changed_between_calls_take_effect():
+    torch.manual_seed(4)
+    d = disc()
+    data = batch()
+    loss = MixedGAILLoss(d, alpha=0.5)
+    loss(data)
+    loss.alpha = 0.2
+    torch.testing.assert_close(
+        loss(data)["loss_discriminator"], MixedGAILLoss(d, alpha=0.2)(data)["loss_discriminator"]
+    )
+    loss.tensor_keys.rl_expert = "ddpg"  # set by hand, not through set_keys
+    moved = data.clone()
+    moved["ddpg"] = moved.pop("rl_expert")
+    torch.testing.assert_close(
+        loss(moved)["disc_acc_rl_expert"], MixedGAILLoss(d, alpha=0.2)(data)["disc_acc_rl_expert"]
+    )
+
+
+class _TupleOut(torch.nn.Module):
+    def __init__(self, net: torch.nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor]:
+        return (self.net(observation, action),)
+
+
+class _OwnForward(TensorDictModule):
+    def forward(self, tensordict, *args, **kwargs):
+        return super().forward(tensordict, *args, **kwargs)
+
+
+@pytest.mark.parametrize("functional", [False, True])
+def test_tensor_call_of_the_network_matches_its_tensordict_call(functional):
+    """The loss calls a plain TensorDictModule's module on the tensors itself; a subclass with its
+    own forward, or a module with hooks, goes through the TensorDictModule: same values,
+    gradients, and the hooks run."""
+    torch.manual_seed(5)
+    net = PairNet()
+    data = batch()
+    keys = (["observation", "action"], ["d_logits"])
+    variants = {
+        "direct": TensorDictModule(copy.deepcopy(net), *keys),
+        "tuple": TensorDictModule(_TupleOut(copy.deepcopy(net)), *keys),
+        "own_forward": _OwnForward(copy.deepcopy(net), *keys),
+        "hooked": TensorDictModule(copy.deepcopy(net), *keys),
+    }
+    calls = []
+    variants["hooked"].register_forward_hook(lambda module, args, out: calls.append(out))
+    results = {}
+    for name, module in variants.items():
+        loss = MixedGAILLoss(module, alpha=0.3, entropy_coef=1e-2, functional=functional)
+        out = loss(data)
+        out["loss_discriminator"].backward()
+        grads = [p.grad for p in loss.parameters()]
+        results[name] = (out, grads)
+    assert len(calls) == 1
+    # The plain module is called on the tensors: its TensorDict path never runs.
+    direct = MixedGAILLoss(TensorDictModule(copy.deepcopy(net), *keys), functional=functional)
+    with mock.patch.object(TensorDictModule, "_write_to_tensordict", side_effect=AssertionError):
+        direct(data)
+    assert "d_logits" in calls[0].keys()
+    reference, reference_grads = results["direct"]
+    for name, (out, grads) in results.items():
+        assert set(out.keys()) == set(reference.keys()), name
+        for key in reference.keys():
+            torch.testing.assert_close(out[key], reference[key], msg=f"{name}: {key}")
+        for got, expected in zip(grads, reference_grads, strict=True):
+            torch.testing.assert_close(got, expected, msg=name)
+
+
+@pytest.mark.parametrize("functional", [False, True])
+def test_no_target_network_check_runs_on_every_call(functional):
+    """torchrl's per-call warning about target networks without an updater cannot fire here (no
+    target network), so its pre-hook is gone; hooks a user registers still run."""
+    loss = MixedGAILLoss(disc(), functional=functional)
+    assert all(loss._has_update_associated.values())
+    assert not loss._forward_pre_hooks
+    seen = []
+    loss.register_forward_pre_hook(lambda module, args: seen.append(module))
+    loss(batch())
+    assert seen == [loss]

@@ -10,7 +10,9 @@ Data, in a temporary folder (``--dir`` chooses where, so that ``dd`` runs on the
 - Gopher-shaped frame episodes for the speed figures: ``uint8 [4, 84, 84]`` frame stacks (one
   new random frame a step, zeros before the first, as ale-py stacks them), a 100-float compact
   state and its next twin, teacher Q-values, action, reward and done flags; ``--frame-episodes``
-  episodes of ``--frame-length`` steps.
+  distinct episodes of ``--frame-length`` steps (the sampling, disk-use and verify figures read
+  a dataset of these); each write round appends ``--appends`` of them, taking them in turn (12
+  in ``--quick``, 24 otherwise).
 
 Figures (MB = 10**6 bytes; "lower"/"higher" says which way is better; ``ratio`` is value over
 baseline):
@@ -19,13 +21,23 @@ baseline):
   against one to the dataset of 200 episodes, interleaved. Goal: ratio <= 1.5.
 - ``open_ms_at_N_episodes`` (lower): ``ExpertDataset.open(verify=False)`` of the large dataset,
   against the 200-episode one. Goal: value < 1000 ms.
-- ``write_mb_per_s`` (higher): the frame episodes' transition bytes (what the caller hands to
-  ``add_episode``, as the earlier version of this benchmark counted) committed per second, every
-  episode fsynced before the next, against ``dd if=/dev/zero bs=<one episode's transition
-  bytes> oflag=dsync`` writing those bytes in the same folder (each block on disk before the
-  next). Goal: ratio >= 0.6.
-- ``write_mb_per_s_on_disk`` (higher): the bytes the writer puts on disk per second (frames
-  once), against ``dd`` writing that many bytes the same way.
+- ``write_mb_per_s`` (higher): steady-state appends. Each round makes a new dataset and
+  commits its first episode untimed (that creates ``meta.json``, the index and the data files
+  and fixes the layout, a one-off cost per dataset), then times ``--appends`` further
+  ``add_episode`` calls of frame episodes, each committed (fsynced) before the call returns;
+  the figure is their transition bytes (what the caller hands to ``add_episode``) per second.
+  Baseline: ``dd if=/dev/zero of=<new file> bs=<one episode's transition bytes>
+  count=<appends> oflag=dsync`` in the same folder (each block on disk before the next; dd's
+  own figure leaves out opening its file). Goal: ratio >= 0.6.
+- ``write_mb_per_s_on_disk`` (higher): the same timed appends, counting the bytes they add to
+  the dataset's files (frames once, the index records), against ``dd`` writing blocks of one
+  appended episode's bytes the same way. Goal: ratio >= 0.6.
+
+  Until this version the write figures timed the writing of a whole new dataset of
+  ``--frame-episodes`` episodes (3 in ``--quick``, 6 otherwise), making its ``meta.json``, index,
+  folders and data files included, against ``dd`` writing the same number of blocks to a file
+  it had opened untimed: with so few episodes the one-off creation was a large part of the
+  writer's time and of none of dd's, and the figure moved with it.
 - ``sample_b32_per_s_warm`` / ``_cold`` (higher): batches of 32 per second from
   ``ExpertDataset.replay_buffer`` (stacks rebuilt from the frames), pages cached / dropped from
   the page cache (``posix_fadvise(DONTNEED)``) before each round, against a
@@ -37,8 +49,8 @@ baseline):
 - ``verify_mb_per_s_cold`` (higher): ``dataset.validate()`` of the frame dataset with its pages
   dropped, against ``dd if=<its frames file> of=/dev/null bs=8M`` with the pages dropped.
 
-Usage: ``python benchmarks/bench_dataset.py [--quick] [--episodes 100000] [--repeats 5]
-[--threads 1] [--dir DIR]``
+Usage: ``python benchmarks/bench_dataset.py [--quick] [--episodes 100000] [--appends 24]
+[--repeats 5] [--threads 1] [--dir DIR]``
 """
 
 from __future__ import annotations
@@ -117,6 +129,11 @@ def frame_episode(length: int, seed: int) -> TensorDict:
     )
 
 
+def transition_bytes(episode: TensorDict) -> int:
+    """The bytes of an episode's tensors, as the caller hands them to ``add_episode``."""
+    return sum(leaf.numel() * leaf.element_size() for leaf in episode.values(True, True))
+
+
 def disk_bytes(folder: Path) -> int:
     return sum(file.stat().st_size for file in folder.rglob("*") if file.is_file())
 
@@ -189,6 +206,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--small-length", type=int, default=50)
     parser.add_argument("--frame-episodes", type=int, default=None)
     parser.add_argument("--frame-length", type=int, default=None)
+    parser.add_argument(
+        "--appends", type=int, default=None, help="timed frame-episode appends per write round"
+    )
     parser.add_argument("--draws", type=int, default=None, help="batches per sampling round")
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--threads", type=int, default=1)
@@ -197,12 +217,13 @@ def main(argv: list[str] | None = None) -> None:
     count = args.episodes or (10_000 if args.quick else 100_000)
     frame_episodes = args.frame_episodes or (3 if args.quick else 6)
     frame_length = args.frame_length or (300 if args.quick else 1000)
+    appends = args.appends or (12 if args.quick else 24)
     repeats = args.repeats or (3 if args.quick else 5)
     draws = args.draws or (50 if args.quick else 200)
     if count < SMALL_EPISODES:
         parser.error(f"--episodes must be >= {SMALL_EPISODES}, got {count}")
-    if min(frame_episodes, frame_length, repeats, draws, args.small_length) < 1:
-        parser.error("--frame-episodes, --frame-length, --repeats, --draws must be >= 1")
+    if min(frame_episodes, frame_length, appends, repeats, draws, args.small_length) < 1:
+        parser.error("--frame-episodes, --frame-length, --appends, --repeats, --draws must be >= 1")
     if args.dir is not None and not args.dir.is_dir():
         parser.error(f"--dir {args.dir} is not an existing folder")
 
@@ -246,71 +267,91 @@ def main(argv: list[str] | None = None) -> None:
         )
         shutil.rmtree(scale.paths["large"])
 
-        # -- Gopher frame episodes: write speed against dd ------------------------------------------
+        # -- Gopher frame episodes: steady-state write speed against dd -------------------------------
         episodes = [frame_episode(frame_length, seed) for seed in range(frame_episodes)]
         transitions = frame_episodes * frame_length
-        logical = sum(
-            leaf.numel() * leaf.element_size() for e in episodes for leaf in e.values(True, True)
-        )
         written = root / "written"
         write(written, episodes)
         on_disk = disk_bytes(written)
-        block = on_disk // frame_episodes
+        # The appended episodes, in turn: all of one length, so every one adds as many bytes.
+        appended = [episodes[number % frame_episodes] for number in range(appends)]
+        logical_block = transition_bytes(appended[0])
+        appends_folder = root / "appends"
         dd_file = root / "dd.bin"
 
-        logical_block = logical // frame_episodes
+        def append_round() -> tuple[float, int]:
+            """Seconds of the timed appends to a new dataset, and the bytes they added."""
+            shutil.rmtree(appends_folder, ignore_errors=True)
+            with ExpertDataset.writer(appends_folder, source="rl_expert", env_id="Bench-v0") as w:
+                # Creates the dataset's files and fixes their layout: not timed.
+                w.add_episode(episodes[0])
+                before = disk_bytes(appends_folder)
+                start = time.perf_counter()
+                for episode in appended:
+                    w.add_episode(episode)
+                elapsed = time.perf_counter() - start
+            added = disk_bytes(appends_folder) - before
+            shutil.rmtree(appends_folder)
+            return elapsed, added
+
+        def dd_round(block_size: int) -> float:
+            dd_file.unlink(missing_ok=True)
+            seconds = dd_seconds(
+                [
+                    "if=/dev/zero",
+                    f"of={dd_file}",
+                    f"bs={block_size}",
+                    f"count={appends}",
+                    "oflag=dsync",
+                ]
+            )
+            dd_file.unlink()
+            return seconds
+
+        # A first writer round gives the bytes an append adds; then dd and the writer alternate,
+        # the first round of each a warm-up.
+        _, added = append_round()
+        block = added // appends
         dd_runs: list[float] = []
         dd_logical_runs: list[float] = []
         writer_runs: list[float] = []
-        # Alternating, the first round of each a warm-up.
         for round_index in range(repeats + 1):
-            shutil.rmtree(written, ignore_errors=True)
-            dd_times = []
-            for size in (block, logical_block):
-                dd_file.unlink(missing_ok=True)
-                dd_times.append(
-                    dd_seconds(
-                        [
-                            "if=/dev/zero",
-                            f"of={dd_file}",
-                            f"bs={size}",
-                            f"count={frame_episodes}",
-                            "oflag=dsync",
-                        ]
-                    )
+            dd_times = [dd_round(block), dd_round(logical_block)]
+            elapsed, added = append_round()
+            if added != block * appends:
+                raise RuntimeError(
+                    f"appends added {added} bytes, the first round {block * appends}"
                 )
-            dd_file.unlink(missing_ok=True)
-            start = time.perf_counter()
-            write(written, episodes)
-            elapsed = time.perf_counter() - start
             if round_index:
                 dd_runs.append(dd_times[0])
                 dd_logical_runs.append(dd_times[1])
                 writer_runs.append(elapsed)
-        dd_rate = block * frame_episodes / statistics.median(dd_runs) / MB
         writer_seconds = statistics.median(writer_runs)
         note(
-            f"{frame_episodes} frame episodes x {frame_length} steps: {logical / MB:.1f} MB of "
-            f"transitions, {on_disk / MB:.1f} MB on disk; the writer takes them in at "
-            f"{logical / writer_seconds / MB:.0f} MB/s of transitions; checksums "
+            f"{appends} appends of {frame_length}-step frame episodes a round, "
+            f"{logical_block / MB:.1f} MB of transitions and {block / MB:.2f} MB on disk each: "
+            f"{1e3 * writer_seconds / appends:.1f} ms per add_episode, dd "
+            f"{1e3 * statistics.median(dd_runs) / appends:.1f} ms per block of the on-disk bytes "
+            f"(writer runs {', '.join(f'{1e3 * t / appends:.1f}' for t in writer_runs)}; dd "
+            f"{', '.join(f'{1e3 * t / appends:.1f}' for t in dd_runs)}); checksums "
             f"{ExpertDataset.open(written, verify=False).metadata['checksum_algorithm']}"
         )
         figures.append(
             figure(
                 BENCHMARK,
                 "write_mb_per_s",
-                logical / writer_seconds / MB,
+                logical_block * appends / writer_seconds / MB,
                 "dd of the transitions' bytes, one episode per block, oflag=dsync, MB/s",
-                logical_block * frame_episodes / statistics.median(dd_logical_runs) / MB,
+                logical_block * appends / statistics.median(dd_logical_runs) / MB,
             )
         )
         figures.append(
             figure(
                 BENCHMARK,
                 "write_mb_per_s_on_disk",
-                on_disk / writer_seconds / MB,
+                block * appends / writer_seconds / MB,
                 "dd of the same bytes, one episode per block, oflag=dsync, MB/s",
-                dd_rate,
+                block * appends / statistics.median(dd_runs) / MB,
             )
         )
 

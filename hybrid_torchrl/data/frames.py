@@ -26,7 +26,9 @@ indices they would draw from a storage of whole stacks.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import ctypes
+import ctypes.util
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -37,13 +39,20 @@ from hybrid_torchrl.data.meta import OFFSETS_KEY, next_key
 
 
 def shifted_frames(
-    stacks: torch.Tensor, next_stacks: torch.Tensor, first_frame: int
+    stacks: torch.Tensor,
+    next_stacks: torch.Tensor,
+    first_frame: int,
+    out: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Returns the frames and offsets of an episode that follows the usual pattern (see
     :func:`is_shifted`), without checking that it does: the first stack, then the newest frame
-    of every next stack."""
+    of every next stack.
+
+    ``out``, if given, receives the frames (``[K + T, *frame]``, the dtype of ``stacks``) and is
+    returned as them: a writer reuses one such buffer from episode to episode instead of new
+    memory each time."""
     length = stacks.shape[0]
-    frames = torch.cat([stacks[0], next_stacks[:, -1]], 0)
+    frames = torch.cat([stacks[0], next_stacks[:, -1]], 0, out=out)
     steps = torch.arange(length, dtype=torch.int64) + first_frame
     return frames, torch.stack([steps, steps + 1], 1)
 
@@ -54,15 +63,43 @@ def is_shifted(stacks: torch.Tensor, next_stacks: torch.Tensor) -> bool:
 
     The two conditions ``next_stacks[t, :-1] == stacks[t, 1:]`` and
     ``next_stacks[t] == stacks[t + 1]`` say exactly that (by induction every stack is then a
-    window of the frames :func:`shifted_frames` stores). Both compare slices of the inputs as
-    they are, with no copy; a block of about 1 MiB of steps at a time, so that the second
-    comparison reads the block from the CPU's cache and each input byte comes from memory once.
-    Bytes are compared (a float ``-0.0`` is not ``0.0`` here), as the widest unsigned words that
-    divide a frame (8 bytes for Gopher's 84x84 frames): an eighth of the element operations and
-    of the temporary flags of a byte-wise comparison.
+    window of the frames :func:`shifted_frames` stores). Bytes are compared (a float ``-0.0`` is
+    not ``0.0`` here), a block of about 1 MiB of steps at a time, so that the second comparison
+    reads the block from the CPU's cache and each input byte comes from memory once.
+
+    Both conditions compare runs of contiguous bytes (a step's last ``K - 1`` frames against the
+    first ``K - 1`` of another, a block of whole stacks against the next block), with the C
+    library's ``memcmp``: no copy, no temporary, and the GIL released. A numpy comparison of the
+    same slices copies the strided ones into buffers and writes a flag per word first, about 1.5
+    times the time of ``memcmp`` here (6 against 9 ms for 1000 Gopher steps); it is the fallback
+    where no C library is found.
     """
     length = stacks.shape[0]
-    now, then = _words(stacks), _words(next_stacks)
+    now, then = _bytes(stacks), _bytes(next_stacks)
+    if _MEMCMP is None:
+        return _is_shifted_numpy(now, then)
+    step = now[0].nbytes
+    frame = step // stacks.shape[1]
+    first, second = now.ctypes.data, then.ctypes.data
+    block = max(1, (1 << 20) // max(1, step))
+    for start in range(0, length, block):
+        end = min(length, start + block)
+        for t in range(start, end):
+            if _MEMCMP(second + t * step, first + t * step + frame, step - frame):
+                return False
+        last = min(end, length - 1)
+        if last > start and _MEMCMP(
+            second + start * step, first + (start + 1) * step, (last - start) * step
+        ):
+            return False
+    return True
+
+
+def _is_shifted_numpy(now: np.ndarray, then: np.ndarray) -> bool:
+    """:func:`is_shifted` by numpy, on the inputs' bytes, as the widest unsigned words that
+    divide a frame."""
+    length = now.shape[0]
+    now, then = _words(now), _words(then)
     block = max(1, (1 << 20) // max(1, now[0].nbytes))
     for start in range(0, length, block):
         end = min(length, start + block)
@@ -74,15 +111,28 @@ def is_shifted(stacks: torch.Tensor, next_stacks: torch.Tensor) -> bool:
     return True
 
 
+def _libc_memcmp() -> Callable[[int, int, int], int] | None:
+    try:
+        function = ctypes.CDLL(ctypes.util.find_library("c")).memcmp
+    except (OSError, AttributeError, TypeError):
+        return None
+    function.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t)
+    function.restype = ctypes.c_int
+    return function
+
+
+_MEMCMP = _libc_memcmp()
+
+
 def _bytes(tensor: torch.Tensor) -> np.ndarray:
     """Returns a tensor's bytes as a uint8 array of the same leading dimensions."""
     return tensor.detach().contiguous().view(torch.uint8).numpy()
 
 
-def _words(tensor: torch.Tensor) -> np.ndarray:
-    """Returns a ``[T, K, *frame]`` tensor's bytes as ``[T, K, n]`` unsigned words, the widest
-    (8, 4, 2 or 1 bytes) that divide a frame's bytes."""
-    data = _bytes(tensor).reshape(*tensor.shape[:2], -1)
+def _words(data: np.ndarray) -> np.ndarray:
+    """Returns the bytes of a ``[T, K, *frame]`` array (:func:`_bytes`) as ``[T, K, n]``
+    unsigned words, the widest (8, 4, 2 or 1 bytes) that divide a frame's bytes."""
+    data = data.reshape(*data.shape[:2], -1)
     for width in (np.uint64, np.uint32, np.uint16):
         if data.shape[-1] % np.dtype(width).itemsize == 0:
             return data.view(width)

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import ctypes
+import ctypes.util
 import fcntl
 import math
 import os
 import re
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from functools import partial
 from pathlib import Path
 from types import TracebackType
@@ -85,11 +88,12 @@ episodes would not fit on disk; scores, actions and a compact state are what eva
 DONE_KEY = ("next", "done")
 REWARD_KEY = ("next", "reward")
 
-# Chunks at least this large are hashed in a worker thread (both hashes release the GIL) while the
-# next file is written; smaller ones cost less to hash than to hand over.
+# An episode of at least this many bytes is hashed in a worker thread, all its chunks in one task
+# (both hashes release the GIL), while the fsyncs wait on the disk; a smaller one costs less to
+# hash than to hand over.
 _PARALLEL_HASH_BYTES = 1 << 16
 
-# The writer's threads at most: each data file's fsync, and the hashes of large chunks.
+# The writer's threads at most: each data file's fsync, and the hashes of episodes.
 _MAX_THREADS = 32
 
 # Files a crashed writer may leave in a folder before its first meta.json exists.
@@ -114,6 +118,59 @@ def _write_all(fd: int, data: memoryview, offset: int) -> None:
         if written == 0:
             raise OSError(28, os.strerror(28))
         data, offset = data[written:], offset + written
+
+
+def _libc_sync_file_range() -> Callable[[int, int, int, int], int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        function = ctypes.CDLL(
+            ctypes.util.find_library("c") or None, use_errno=True
+        ).sync_file_range
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = (ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint)
+    function.restype = ctypes.c_int
+    return function
+
+
+_SYNC_FILE_RANGE = _libc_sync_file_range()
+_SYNC_FILE_RANGE_WRITE = 2
+
+# A chunk at least this large is written in pieces of this size, the writeback of each to the
+# disk started as soon as it is in the page cache.
+_WRITEBACK_PIECE = 1 << 20
+
+
+def _write_and_start_writeback(fd: int, data: memoryview, offset: int) -> None:
+    """Writes all of ``data`` at ``offset`` (:func:`_write_all`) and starts writing it to the disk.
+
+    A chunk of ``_WRITEBACK_PIECE`` bytes or more goes in pieces of that size, and after each
+    piece the kernel is asked to start its writeback (``sync_file_range`` with
+    ``SYNC_FILE_RANGE_WRITE``, Linux only): the disk works on the start of a large frames chunk
+    while the rest of it and the other files are written. That call only starts the writeback
+    and returns; it makes nothing durable, the fsync that follows does, and an error of that
+    writeback is reported by the fsync (the call's own result is not needed).
+    """
+    if _SYNC_FILE_RANGE is None or len(data) < _WRITEBACK_PIECE:
+        _write_all(fd, data, offset)
+        return
+    for start in range(0, len(data), _WRITEBACK_PIECE):
+        piece = data[start : start + _WRITEBACK_PIECE]
+        _write_all(fd, piece, offset + start)
+        _SYNC_FILE_RANGE(fd, offset + start, len(piece), _SYNC_FILE_RANGE_WRITE)
+
+
+def _fsync_started(fd: int, started: threading.Semaphore) -> None:
+    """``os.fsync(fd)``, releasing ``started`` as it begins."""
+    started.release()
+    os.fsync(fd)
+
+
+def _digests(chunks: Sequence[np.ndarray], algorithm: str) -> np.ndarray:
+    """Returns the digests of an episode's chunks, one row of ``uint8`` per data file."""
+    joined = b"".join(digest(chunk, algorithm) for chunk in chunks)
+    return np.frombuffer(joined, np.uint8).reshape(len(chunks), -1)
 
 
 class DatasetWriter:
@@ -214,6 +271,7 @@ class DatasetWriter:
         self._index_fd: int | None = None
         self._lock_fd: int | None = None
         self._pool: ThreadPoolExecutor | None = None
+        self._buffers: dict[tuple[str, ...], torch.Tensor] = {}
         appending = self._prepare_folder()
         self._lock()
         try:
@@ -313,58 +371,74 @@ class DatasetWriter:
         encoding turned out wrong.
 
         Every ``pwrite`` is done before any fsync starts, then the files are fsynced in parallel
-        threads (the filesystem's journal commits them together) while this thread checks the
-        frame guess and the hashes run. A large write into the page cache beside running fsyncs
-        was measured several times slower than the same write before them (ext4 can make a
-        buffered write wait for a journal commit in progress), so writes and fsyncs are not
-        interleaved.
+        threads (a journaled filesystem commits them together; without a journal their inode
+        writes and cache flushes overlap) while this thread checks the frame guess and the
+        hashes run. A large write into the page cache beside running fsyncs was measured several
+        times slower than the same write before them (ext4 can make a buffered write wait for a
+        journal commit in progress), so writes and fsyncs are not interleaved. What overlaps
+        the writes instead is the disk's writeback of their first pieces, started as each
+        large piece is written (:func:`_write_and_start_writeback`). The last episode's hashes
+        start only once the fsyncs are under way, so that their thread does not take a core from
+        the writes the disk is waiting for; those of earlier episodes in a batch start as soon
+        as each episode is written.
+
+        The commit point is unchanged: the index record is written and fsynced only after every
+        data file's fsync returned.
         """
         files = self._meta["files"]
         sizes = list(self._sizes)
         frames_end = list(self._frames_end)
         transitions = self._transitions
         records = np.zeros(len(checked), dtype=self._record_dtype)
-        pending: list[tuple[int, int, Future]] = []  # (episode, file, digest)
+        pending: list[tuple[int, Future]] = []  # (episode, its digests)
         checks: list[Callable[[], bool]] = []
         pool = self._executor()
         failed_file: str | None = None
+        last: list[np.ndarray] = []
         try:
             for number, (leaves, episode_return) in enumerate(checked):
                 length = next(iter(leaves.values())).shape[0]
-                chunks = self._chunks(leaves, frames_end, checks if guess else None)
+                # Only the first episode of a commit may take the reused frames buffer: the
+                # chunks of the others are still being hashed when the next is encoded.
+                chunks = self._chunks(leaves, frames_end, checks if guess else None, number == 0)
                 slot = 0
                 for position, (entry, chunk) in enumerate(zip(files, chunks, strict=True)):
                     data = memoryview(chunk).cast("B")
                     failed_file = entry["file"]
-                    _write_all(self._fds[position], data, sizes[position])
+                    _write_and_start_writeback(self._fds[position], data, sizes[position])
                     sizes[position] += len(data)
                     if entry["kind"] == FRAMES:
                         frames_end[slot] += len(data) // self._row_bytes[position]
                         slot += 1
-                    if chunk.nbytes >= _PARALLEL_HASH_BYTES:
-                        pending.append(
-                            (number, position, pool.submit(digest, chunk, self._algorithm))
-                        )
-                    else:
-                        records[number]["digest"][position] = np.frombuffer(
-                            digest(chunk, self._algorithm), np.uint8
-                        )
+                if number < len(checked) - 1:
+                    self._hash(chunks, number, records, pending)
+                else:
+                    last = chunks
                 transitions += length
                 records[number]["end"] = transitions
                 if frames_end:
                     records[number]["frames_end"] = frames_end
                 records[number]["return"] = episode_return
-            # Parallel fsyncs: the filesystem's journal commits them together.
+            # Parallel fsyncs (see the docstring).
+            started = threading.Semaphore(0)
             syncs = [
-                (entry["file"], pool.submit(os.fsync, fd))
+                (entry["file"], pool.submit(_fsync_started, fd, started))
                 for entry, fd in zip(files, self._fds, strict=True)
             ]
+            # This thread waits, without the GIL, until every fsync has started: the frame check
+            # below is a Python loop around C calls, and workers waiting for the GIL behind it
+            # were seen to start their fsyncs a millisecond or more late.
+            for _ in syncs:
+                started.acquire()
+            # The last episode's hashes start after the fsyncs: their thread would otherwise
+            # take a core from this thread's writes, which the disk waits for.
+            self._hash(last, len(checked) - 1, records, pending)
             guessed_right = all(check() for check in checks)
             for name, future in syncs:
                 failed_file = name
                 future.result()
-            for number, position, future in pending:
-                records[number]["digest"][position] = np.frombuffer(future.result(), np.uint8)
+            for number, future in pending:
+                records[number]["digest"] = future.result()
             if not guessed_right:
                 self._roll_back()
                 return False
@@ -377,8 +451,11 @@ class DatasetWriter:
             # The commit point: before it the episodes do not exist, after it they are complete.
             os.fsync(self._index_fd)
         except OSError as error:
-            for _, _, future in pending:
+            for _, future in pending:
                 future.cancel()
+            # A hash still running reads a chunk, maybe the reused frames buffer that the next
+            # episode will fill: let it finish first.
+            wait([future for _, future in pending])
             self._roll_back()
             raise write_error(self.path, failed_file or "?", error) from error
         self._transitions = transitions
@@ -650,12 +727,15 @@ class DatasetWriter:
         leaves: Mapping[tuple[str, ...], torch.Tensor],
         frames_end: Sequence[int],
         checks: list[Callable[[], bool]] | None,
+        reuse: bool = False,
     ) -> list[np.ndarray]:
         """Returns the bytes the episode adds to each data file, in the order of the files.
 
         With ``checks``, frame stacks get the encoding of the usual pattern
         (:func:`~hybrid_torchrl.data.frames.shifted_frames`) and the check of that guess is
-        appended to ``checks``; without, the exact encoding.
+        appended to ``checks``; without, the exact encoding. With ``reuse``, the guessed frames
+        go into this writer's buffer of each key (:meth:`_frames_buffer`) instead of new memory:
+        the caller must be done with that buffer's earlier chunk.
         """
         encoded: dict[tuple[str, ...], tuple[torch.Tensor, torch.Tensor]] = {}
         slot = 0
@@ -667,7 +747,8 @@ class DatasetWriter:
                 if checks is None:
                     encoded[key] = encode_stacks(stacks, following, frames_end[slot])
                 else:
-                    encoded[key] = shifted_frames(stacks, following, frames_end[slot])
+                    out = self._frames_buffer(key, stacks) if reuse else None
+                    encoded[key] = shifted_frames(stacks, following, frames_end[slot], out)
                     checks.append(partial(is_shifted, stacks, following))
                 slot += 1
         chunks = []
@@ -680,6 +761,40 @@ class DatasetWriter:
             else:
                 chunks.append(_raw(encoded[key][1]))
         return chunks
+
+    def _frames_buffer(self, key: tuple[str, ...], stacks: torch.Tensor) -> torch.Tensor:
+        """Returns this writer's buffer for the frames of ``key`` in an episode of ``stacks``
+        (``[T, K, *frame]``), sized ``[K + T, *frame]``: one buffer, grown as needed.
+
+        New memory for every episode's frames (about 7 MB for 1000 Gopher steps) costs a page
+        fault a page on first touch; a reused buffer is already mapped."""
+        length, stack = stacks.shape[:2]
+        shape = (length + stack, *stacks.shape[2:])
+        buffer = self._buffers.get(key)
+        if (
+            buffer is None
+            or buffer.shape[0] < shape[0]
+            or buffer.shape[1:] != shape[1:]
+            or buffer.dtype != stacks.dtype
+        ):
+            buffer = torch.empty(shape, dtype=stacks.dtype)
+            self._buffers[key] = buffer
+        return buffer[: shape[0]]
+
+    def _hash(
+        self,
+        chunks: Sequence[np.ndarray],
+        number: int,
+        records: np.ndarray,
+        pending: list[tuple[int, Future]],
+    ) -> None:
+        """Digests episode ``number``'s chunks: into ``records`` here if they are small, else in
+        one pool task, whose future (of :func:`_digests`' rows) is appended to ``pending``."""
+        algorithm = self._algorithm
+        if sum(chunk.nbytes for chunk in chunks) < _PARALLEL_HASH_BYTES:
+            records[number]["digest"] = _digests(chunks, algorithm)
+        else:
+            pending.append((number, self._executor().submit(_digests, chunks, algorithm)))
 
     def _roll_back(self) -> None:
         """Cuts the uncommitted bytes after a failed commit (best effort: readers ignore them)."""

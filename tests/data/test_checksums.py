@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import blake3
@@ -13,6 +14,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+import hybrid_torchrl.data.frames as frames_module
 import hybrid_torchrl.data.writer as writer_module
 from hybrid_torchrl.data import DatasetError, ExpertDataset
 from hybrid_torchrl.data.frames import is_shifted
@@ -160,13 +162,27 @@ def test_an_upgraded_schema_1_dataset_gets_blake3(tmp_path: Path) -> None:
         same(dataset.episode(number), episode)
 
 
+@pytest.fixture(params=["memcmp", "numpy"])
+def comparison(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Runs a test with is_shifted's memcmp comparison, then with its numpy fallback."""
+    if request.param == "memcmp":
+        if sys.platform.startswith("linux"):
+            assert frames_module._MEMCMP is not None
+        elif frames_module._MEMCMP is None:
+            pytest.skip("no C library memcmp here")
+    else:
+        monkeypatch.setattr(frames_module, "_MEMCMP", None)
+    return request.param
+
+
+@pytest.mark.usefixtures("comparison")
 @pytest.mark.parametrize(
     ("dtype", "frame"),
     [
-        (torch.uint8, (5, 3)),  # 15 bytes a frame: compared as bytes
-        (torch.uint8, (3, 2)),  # 6: as 2-byte words
-        (torch.int16, (2, 1)),  # 4: as 4-byte words
-        (torch.float32, (2, 3)),  # 24: as 8-byte words
+        (torch.uint8, (5, 3)),  # 15 bytes a frame: the numpy fallback compares bytes
+        (torch.uint8, (3, 2)),  # 6: it compares 2-byte words
+        (torch.int16, (2, 1)),  # 4: 4-byte words
+        (torch.float32, (2, 3)),  # 24: 8-byte words
     ],
 )
 def test_is_shifted_finds_any_changed_byte_whatever_the_word_size(
@@ -193,6 +209,7 @@ def test_is_shifted_finds_any_changed_byte_whatever_the_word_size(
             assert is_shifted(*pair) == alone, (offset, side)
 
 
+@pytest.mark.usefixtures("comparison")
 def test_is_shifted_compares_bits_not_values() -> None:
     # -0.0 == 0.0 as floats, not as bytes: frames must be stored exactly.
     following = torch.zeros(4, 2, 3, 1)
@@ -210,6 +227,7 @@ def test_both_algorithms_fill_the_same_record_layout() -> None:
     assert record_dtype(3, 1)["digest"].shape == (3, DIGEST_SIZE)
 
 
+@pytest.mark.usefixtures("comparison")
 def test_is_shifted_checks_across_its_blocks() -> None:
     # 256 KiB stacks: blocks of 4 steps, so steps 3 and 4 are compared across a block's end.
     episode = stacked_episode(10, seed=0, size=256)

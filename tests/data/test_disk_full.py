@@ -24,6 +24,11 @@ import sys
 from hybrid_torchrl.data import DatasetError, ExpertDataset
 from recorder import make_episode
 
+if len(sys.argv) > 3:
+    # Large chunks are written in pieces of this many bytes (each piece's writeback started).
+    import hybrid_torchrl.data.writer
+
+    hybrid_torchrl.data.writer._WRITEBACK_PIECE = int(sys.argv[3])
 limit = int(sys.argv[2])
 resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 with ExpertDataset.writer(sys.argv[1], source="human_proxy", env_id="Crash-v0") as writer:
@@ -42,9 +47,9 @@ with ExpertDataset.writer(sys.argv[1], source="human_proxy", env_id="Crash-v0") 
 """
 
 
-@pytest.mark.parametrize("limit_kb", [300, 1000])
+@pytest.mark.parametrize(("limit_kb", "piece"), [(300, None), (1000, None), (300, 4099)])
 def test_file_size_limit_raises_dataset_error_and_keeps_earlier_episodes(
-    tmp_path: Path, limit_kb: int
+    tmp_path: Path, limit_kb: int, piece: int | None
 ) -> None:
     (tmp_path / "recorder.py").write_text(RECORDER_SCRIPT)
     (tmp_path / "limited.py").write_text(LIMITED_SCRIPT)
@@ -52,8 +57,10 @@ def test_file_size_limit_raises_dataset_error_and_keeps_earlier_episodes(
     root = Path(hybrid_torchrl.__file__).parent.parent
     env = {**os.environ, "PYTHONPATH": f"{root}:{tmp_path}", "OMP_NUM_THREADS": "1"}
     dataset_path = tmp_path / "dataset"
+    command = [sys.executable, str(tmp_path / "limited.py"), str(dataset_path)]
+    command += [str(limit_kb * 1024)] + ([] if piece is None else [str(piece)])
     done = subprocess.run(
-        [sys.executable, str(tmp_path / "limited.py"), str(dataset_path), str(limit_kb * 1024)],
+        command,
         env=env,
         cwd=tmp_path,
         capture_output=True,

@@ -11,6 +11,7 @@ from torchrl.collectors import Collector
 from torchrl.data import SliceSampler, TensorDictReplayBuffer, TensorStorage
 
 from hybrid_torchrl.data import ExpertDataset, FrameStackTransform, split_episodes
+from hybrid_torchrl.data import writer as writer_module
 from hybrid_torchrl.data.frames import encode_stacks, rebuild_stacks
 from hybrid_torchrl.envs.atari import GOPHER_ENV_ID, make_gopher_env
 
@@ -180,3 +181,23 @@ def test_the_writer_stores_an_episode_that_breaks_the_pattern_exactly(tmp_path: 
     size = (tmp_path / "ds" / "data" / "observation.frames").stat().st_size
     assert size == dataset.frames[("observation",)][0].numel()
     assert dataset.frames[("observation",)][0].shape[0] < 3 * (8 + 4) + 2 * 4
+
+
+@pytest.mark.parametrize("piece", [writer_module._WRITEBACK_PIECE, 4099])
+def test_frames_written_in_pieces_into_a_reused_buffer_read_back_exactly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, piece: int
+) -> None:
+    # Episodes of several lengths (the writer's frames buffer grows and is reused shorter),
+    # alone and in batches; 200 steps of 84x84 frames are over a MiB, written in pieces.
+    monkeypatch.setattr(writer_module, "_WRITEBACK_PIECE", piece)
+    lengths = [200, 30, 250, 5, 120, 60, 200]
+    episodes = [stacked_episode(n, seed=i, size=84) for i, n in enumerate(lengths)]
+    with ExpertDataset.writer(tmp_path / "ds", source="rl_expert", env_id="Toy-v1") as writer:
+        for episode in episodes[:4]:
+            writer.add_episode(episode)
+        writer.add_episodes(episodes[4:])
+    dataset = ExpertDataset.open(tmp_path / "ds", verify=True)
+    for index, episode in enumerate(episodes):
+        same(dataset.episode(index), episode)
+    frames = dataset.frames[("observation",)][0]
+    assert frames.shape[0] == sum(lengths) + 4 * len(lengths)

@@ -28,6 +28,11 @@ Import (:func:`import_minari`) writes a new dataset whose ``source`` the caller 
 Minari dataset does not say who played, and nothing is guessed ``human``. A dataset exported from
 here keeps its recorded source, and importing it under another source is refused.
 
+torchrl 0.15.0's ``MinariExperienceReplay`` reads an export (offline, with
+``load_from_local_minari=True``) but returns zeros for every value, for any Minari dataset:
+:class:`~hybrid_torchrl.data.minari_replay.PatchedMinariExperienceReplay` is the same class with
+that bug fixed.
+
 ``minari`` is an optional dependency (``pip install 'hybrid-torchrl[minari]'``), imported when
 one of these functions runs.
 """

@@ -1,5 +1,7 @@
 """Minari interop: ExpertDataset -> Minari -> ExpertDataset gives equal tensors, and torchrl's
-MinariExperienceReplay samples the export offline from a local root."""
+MinariExperienceReplay samples the export offline from a local root: with the exported values
+through PatchedMinariExperienceReplay, with zeros through torchrl 0.15.0's own class (a test here
+fails once torchrl keeps them, so that the patch can be dropped)."""
 
 from __future__ import annotations
 
@@ -12,10 +14,12 @@ import numpy as np
 import pytest
 import torch
 from minari.data_collector import EpisodeBuffer
+from tensordict import TensorDict
 from torchrl.data.datasets.minari_data import MinariExperienceReplay
 
 from hybrid_torchrl.data import ExpertDataset
 from hybrid_torchrl.data.minari_format import export_minari, import_minari
+from hybrid_torchrl.data.minari_replay import PatchedMinariExperienceReplay
 
 from .conftest import same, stacked_episode
 
@@ -146,24 +150,124 @@ def test_torchrl_minari_experience_replay_samples_the_export_offline(
     assert batch["next", "info", "next.state"].shape == (8, 5)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="torchrl 0.15.0's MinariExperienceReplay copies the episodes into "
-    "TensorDict.memmap_like(), which makes new empty files: every value it returns is 0",
-)
-def test_torchrl_minari_experience_replay_holds_the_exported_values(
+def _torchrl_view(frame_dataset: ExpertDataset) -> dict[tuple[str, ...], torch.Tensor]:
+    """The exported dataset as torchrl's Minari conversion lays it out (TED keys, the infos of
+    step t under ("next", "info"), rewards and flags with a trailing 1)."""
+    td = frame_dataset.td
+    episode = torch.cat(
+        [torch.full((end - start,), n) for n, (start, end) in enumerate(frame_dataset.episodes)]
+    )
+    return {
+        ("observation",): td["observation"],
+        ("next", "observation"): td["next", "observation"],
+        ("action",): td["action"],
+        ("next", "reward"): td["next", "reward"],
+        ("next", "terminated"): td["next", "terminated"],
+        ("next", "truncated"): td["next", "truncated"],
+        ("next", "done"): td["next", "terminated"] | td["next", "truncated"],
+        ("next", "info", "state"): td["state"],
+        ("next", "info", "next.state"): td["next", "state"],
+        ("next", "info", "teacher_action_value"): td["teacher_action_value"],
+        ("episode",): episode,
+    }
+
+
+def test_patched_minari_experience_replay_holds_the_exported_values(
     frame_dataset: ExpertDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     root = tmp_path / "minari"
     export_minari(frame_dataset, "hybrid/values-v0", root=root)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    buffer = MinariExperienceReplay(
+    buffer = PatchedMinariExperienceReplay(
         "hybrid/values-v0",
         batch_size=8,
         root=tmp_path / "torchrl",
         download=False,
         load_from_local_minari=True,
     )
-    stored = buffer[:]
-    assert torch.equal(stored["observation"], frame_dataset.td["observation"])
-    assert torch.equal(stored["action"], frame_dataset.td["action"])
+    # The replacement of TensorDict.memmap_like is gone once the conversion is over.
+    assert "memmap_like" not in TensorDict.__dict__
+    expected = _torchrl_view(frame_dataset)
+    # Converted (the memory map written now), then loaded again from torchrl's root by torchrl's
+    # own _load (nothing converted, nothing patched): both hold the exported values.
+    again = MinariExperienceReplay(
+        "hybrid/values-v0", batch_size=8, root=tmp_path / "torchrl", download=False
+    )
+    for replay in (buffer, again):
+        stored = replay[:]
+        assert len(replay) == len(frame_dataset)
+        for key, value in expected.items():
+            assert torch.equal(stored[key].reshape(value.shape).to(value.dtype), value), key
+        assert stored["observation"].dtype == torch.uint8
+    batch = buffer.sample()
+    rows = batch["index"]
+    assert torch.equal(batch["observation"], frame_dataset.td["observation"][rows])
+    assert torch.equal(batch["next", "observation"], frame_dataset.td["next", "observation"][rows])
+
+
+def test_patched_minari_experience_replay_only_answers_torchrl_s_call(tmp_path: Path) -> None:
+    """memmap_like keeps tensordict's meaning (zeros) for any other folder, even while a
+    conversion is running, and its replacement is removed when the conversion fails."""
+    buffer = PatchedMinariExperienceReplay.__new__(PatchedMinariExperienceReplay)
+    buffer.dataset_id, buffer.root, buffer.split_trajs = "x/y-v0", tmp_path / "torchrl", False
+    seen = {}
+
+    def conversion(self: MinariExperienceReplay) -> None:
+        filled = TensorDict({"a": torch.arange(1, 4)}, [3])
+        seen["elsewhere"] = filled.memmap_like(tmp_path / "elsewhere")["a"].tolist()
+        seen["target"] = filled.memmap_like(self.data_path_root)["a"].tolist()
+        raise RuntimeError("conversion failed")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(MinariExperienceReplay, "_download_and_preproc", conversion)
+        with pytest.raises(RuntimeError, match="conversion failed"):
+            buffer._download_and_preproc()
+    assert seen == {"elsewhere": [0, 0, 0], "target": [1, 2, 3]}
+    assert "memmap_like" not in TensorDict.__dict__
+    assert TensorDict({"a": torch.ones(2)}, [2]).memmap_like(tmp_path / "z")["a"].tolist() == [0, 0]
+
+
+def test_torchrl_own_minari_experience_replay_still_drops_the_values(
+    frame_dataset: ExpertDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """torchrl 0.15.0 stores the converted episodes with TensorDict.memmap_like (a contentless
+    copy), for our export and for a dataset Minari wrote itself alike. When this test fails,
+    torchrl keeps the values: drop hybrid_torchrl.data.minari_replay and use torchrl's class."""
+    root = tmp_path / "minari"
+    export_minari(frame_dataset, "hybrid/values-v0", root=root)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    rng = np.random.default_rng(1)
+    plain = [
+        EpisodeBuffer(
+            observations=rng.standard_normal((6, 3)).astype(np.float32) + 5,
+            actions=rng.integers(1, 3, 5),
+            rewards=np.ones(5),
+            terminations=np.array([False] * 4 + [True]),
+            truncations=np.zeros(5, dtype=bool),
+        )
+        for _ in range(2)
+    ]
+    with pytest.warns(UserWarning):
+        minari.create_dataset_from_buffers(
+            "plain-v0",
+            plain,
+            observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
+            action_space=gym.spaces.Discrete(3),
+        )
+    for name, nonzero in (
+        ("hybrid/values-v0", frame_dataset.td["observation"]),
+        ("plain-v0", torch.from_numpy(plain[0].observations)),
+    ):
+        assert nonzero.count_nonzero() > 0
+        stored = MinariExperienceReplay(
+            name,
+            batch_size=8,
+            root=tmp_path / "torchrl",
+            download=False,
+            load_from_local_minari=True,
+        )[:]
+        leaves = [stored.get(key) for key in stored.keys(True, True)]
+        assert all(leaf.count_nonzero() == 0 for leaf in leaves), (
+            f"torchrl's MinariExperienceReplay now keeps the values of {name}: "
+            "hybrid_torchrl.data.minari_replay can go"
+        )

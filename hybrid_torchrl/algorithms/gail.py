@@ -65,6 +65,7 @@ from hybrid_torchrl.modules import (
     make_gail_policy,
     make_gail_value,
 )
+from hybrid_torchrl.modules.sampler import check_tanh_normal_actor, tanh_normal_log_prob
 from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss, TRPOLoss
 from hybrid_torchrl.objectives.common import check_alpha
 from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook, ScoreHook
@@ -463,12 +464,12 @@ class _GAILLoop(TrainingLoop):
                 fisher_subsample=config.fisher_subsample,
             )
             # The policy moves by TRPO's step; Adam trains the value function only.
-            self.critic_optimizer = torch.optim.Adam(value.parameters(), lr=config.vf_lr)
+            self.critic_optimizer = _adam(value.parameters(), lr=config.vf_lr)
         else:
             ppo_kwargs: dict[str, Any] = {"entropy_bonus": config.policy_entropy_coef > 0}
             if config.policy_entropy_coef > 0:
                 ppo_kwargs["entropy_coeff"] = config.policy_entropy_coef
-            self.ppo_loss = ClipPPOLoss(
+            self.ppo_loss = _TanhNormalClipPPOLoss(
                 self.policy,
                 value,
                 clip_epsilon=config.clip_epsilon,
@@ -478,10 +479,26 @@ class _GAILLoop(TrainingLoop):
                 # The actor and critic called as they are: functional=True swaps their
                 # parameters in and out of the modules at every minibatch.
                 functional=False,
+                # Nothing logs it (see _PPO_DIAGNOSTICS): two variances per minibatch spared.
+                log_explained_variance=False,
                 **ppo_kwargs,
             )
-            self.policy_optimizer = torch.optim.Adam(
-                self.ppo_loss.parameters(), lr=config.policy_lr
+            self.policy_optimizer = _adam(self.ppo_loss.parameters(), lr=config.policy_lr)
+            # What ClipPPOLoss reads from a batch that already holds its advantage: the actor's
+            # and critic's inputs, the action and its log-probability, the advantage and the
+            # value target. Minibatches index these alone, not the collector's other entries.
+            keys = self.ppo_loss.tensor_keys
+            self._ppo_keys = list(
+                dict.fromkeys(
+                    [
+                        *self.policy.in_keys,
+                        *value.in_keys,
+                        keys.action,
+                        keys.sample_log_prob,
+                        keys.advantage,
+                        keys.value_target,
+                    ]
+                )
             )
         self.advantage = GAE(
             gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
@@ -489,7 +506,7 @@ class _GAILLoop(TrainingLoop):
         self.disc_loss = MixedGAILLoss(
             self.discriminator, alpha=self.alpha, entropy_coef=config.d_entropy_coef
         )
-        self.disc_optimizer = torch.optim.Adam(self.disc_loss.parameters(), lr=config.d_lr)
+        self.disc_optimizer = _adam(self.disc_loss.parameters(), lr=config.d_lr)
         self.reward = DiscriminatorReward(self.discriminator)
         self.score_hook = ScoreHook()
         self.disc_hook = DiscriminatorAccuracyHook()
@@ -603,6 +620,7 @@ class _GAILLoop(TrainingLoop):
         size = config.minibatch_size
         minibatches = config.frames_per_batch // size
         totals: dict[str, torch.Tensor] = {}
+        data = data.select(*self._ppo_keys)
         # Each epoch visits the batch once in a new order, in whole minibatches (SB3's and
         # Baselines' minibatching), by plain indexing. Each order is drawn as the epoch before
         # ends (the next batch's first one too), when torchrl's SamplerWithoutReplacement, which
@@ -701,6 +719,53 @@ def _unfunctional(state: dict[str, Any]) -> dict[str, Any]:
 
 def _as_is(env: EnvBase) -> EnvBase:
     return env
+
+
+class _TanhNormalClipPPOLoss(ClipPPOLoss):
+    """torchrl's ClipPPOLoss, with the current policy's log-probabilities of the stored actions
+    computed by :func:`~hybrid_torchrl.modules.sampler.tanh_normal_log_prob`.
+
+    ``ClipPPOLoss`` asks the actor for its distribution at every minibatch and scores the
+    actions with it: a ``TanhNormal`` built through tensordict's ``get_dist`` (an ``Independent``
+    ``Normal`` inside a ``TransformedDistribution``, broadcasting and transform caches) whose
+    only use here is ``log_prob``. That machinery is about a quarter of the Python calls of
+    the loss's forward (some 300 of 1,150 a minibatch) on GAIL's small networks. The same
+    operations on the actor's ``loc`` and ``scale`` give the same log-probabilities and
+    gradients bit for bit, so the objective, clipping, advantage normalisation and critic loss
+    stay torchrl's own. ``_get_cur_log_prob`` is the hook torchrl's PPO losses name for custom
+    log-probabilities. With an entropy bonus (which needs the distribution), target parameters
+    or ``functional=True`` it defers to torchrl.
+    """
+
+    def __init__(self, actor_network: ProbabilisticActor, *args: Any, **kwargs: Any) -> None:
+        check_tanh_normal_actor(actor_network, "the GAIL trainer's PPO loss")
+        super().__init__(actor_network, *args, **kwargs)
+
+    def _get_cur_log_prob(
+        self, tensordict: TensorDictBase, params: TensorDictBase | None = None
+    ) -> tuple[torch.Tensor, Any, bool]:
+        if params is not None or self.functional or self.entropy_bonus:
+            return super()._get_cur_log_prob(tensordict, params)
+        module = self.actor_network.module[0]
+        module(tensordict)
+        loc_key, scale_key = module.out_keys
+        action = tensordict.get(self.tensor_keys.action)
+        if action.requires_grad:
+            raise RuntimeError(f"tensordict stored {self.tensor_keys.action} requires grad.")
+        log_prob = tanh_normal_log_prob(tensordict.get(loc_key), tensordict.get(scale_key), action)
+        # No distribution: ClipPPOLoss reads it for the entropy bonus alone, which is off here.
+        return log_prob, None, False
+
+
+def _adam(params: Any, lr: float) -> torch.optim.Adam:
+    """torch's Adam with ``foreach=True``.
+
+    On the CPU torch defaults to its single-tensor loop, a dozen small ops per parameter
+    tensor at every step; the foreach path runs each op once over all of them. Its arithmetic
+    is the single-tensor path's, so seeded runs train bit for bit as before (a test checks it;
+    fused Adam, which rounds differently, did not).
+    """
+    return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

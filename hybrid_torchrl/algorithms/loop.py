@@ -16,7 +16,7 @@ skeleton keeps only what the three loops share and leaves each algorithm's updat
     load_state_dict(checkpoint)                # checkpoint_components() and counters
     for batch in make_collector(total_frames - frames_done):   # training_collector(...)
         log(train_on(batch) | after_batch())   # at the frame count
-        checkpoint when checkpoint_due()
+        checkpoint when checkpoint_due(), but for the last batch's: the final one is it
     before_final_checkpoint(); checkpoint; log train/fps
     return finish()                            # final weights + config.json
 """
@@ -370,7 +370,9 @@ class TrainingLoop(ABC):
                 postfix = self.postfix(values)
                 if postfix:
                     bar.set_postfix(postfix)
-                if self.checkpoint_due(last_checkpoint):
+                # The last batch's checkpoint is the final one, written once the loop ends;
+                # writing it here as well would only save the same state twice.
+                if self.frames_done < self.total_frames and self.checkpoint_due(last_checkpoint):
                     self.save()
                     last_checkpoint = self.frames_done
             elapsed = self.clock() - started

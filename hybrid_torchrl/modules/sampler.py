@@ -5,7 +5,8 @@ builds a ``torch.distributions`` object at every step (an ``Independent`` ``Norm
 ``TransformedDistribution``, argument broadcasting, the transforms' caches) to draw one action.
 With one env and a small MLP that machinery, not the network, is most of a collection step.
 :class:`TanhNormalSampler` draws the same action with the same log-probability from the same
-parameters with a handful of tensor operations.
+parameters with a handful of tensor operations. :func:`tanh_normal_log_prob` does the same for
+the log-probability a PPO loss asks of such an actor for stored actions.
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ from tensordict.nn import (
     interaction_type,
 )
 from torchrl.modules import TanhNormal
+from torchrl.modules.distributions.utils import safeatanh_noeps
 
-__all__ = ["TanhNormalSampler"]
+__all__ = ["TanhNormalSampler", "check_tanh_normal_actor", "tanh_normal_log_prob"]
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _LOG_2 = math.log(2.0)
@@ -87,38 +89,8 @@ class TanhNormalSampler(TensorDictModuleBase):
 
     def __init__(self, actor: ProbabilisticTensorDictSequential) -> None:
         super().__init__()
-        modules = list(getattr(actor, "module", []))
-        if len(modules) != 2 or not isinstance(modules[0], TensorDictModule):
-            raise ValueError(
-                "TanhNormalSampler needs a ProbabilisticActor of one parameter TensorDictModule "
-                f"and its distribution module, got {type(actor).__name__}"
-            )
-        params, dist = modules
-        problems = []
-        if dist.distribution_class is not TanhNormal:
-            problems.append(f"distribution {getattr(dist.distribution_class, '__name__', '?')}")
-        kwargs = dict(dist.distribution_kwargs)
-        for name, bound in (("low", -1.0), ("high", 1.0)):
-            value = kwargs.pop(name, bound)
-            if not bool((torch.as_tensor(value) == bound).all()):
-                problems.append(f"{name}={value}")
-        if kwargs:
-            problems.append(f"distribution kwargs {sorted(kwargs)}")
-        if not dist.return_log_prob:
-            problems.append("return_log_prob=False")
-        if dist.num_samples is not None:
-            problems.append(f"num_samples={dist.num_samples}")
-        if getattr(dist, "_generator", None) is not None:
-            problems.append("a generator of its own")
-        if list(dist.in_keys) != list(params.out_keys) or len(dist.in_keys) != 2:
-            problems.append(f"distribution in_keys {dist.in_keys} from {params.out_keys}")
-        if len(dist.dist_sample_keys) != 1:
-            problems.append(f"sample keys {dist.dist_sample_keys}")
-        if problems:
-            raise ValueError(
-                "TanhNormalSampler draws a TanhNormal on [-1, 1] with its log-probability and "
-                f"nothing else; this actor has {', '.join(map(str, problems))}"
-            )
+        check_tanh_normal_actor(actor, "TanhNormalSampler")
+        params, dist = actor.module
         self.actor = actor  # the only submodule: the state dict is the actor's
         self._default_interaction = dist.default_interaction_type
         self._action_key = dist.dist_sample_keys[0]
@@ -150,3 +122,87 @@ class TanhNormalSampler(TensorDictModuleBase):
             tensordict.set(self._action_key, action)
             tensordict.set(self._log_prob_key, normal - jacobian)
         return tensordict
+
+
+def check_tanh_normal_actor(actor: ProbabilisticTensorDictSequential, user: str) -> None:
+    """Checks that ``actor`` is a ``ProbabilisticActor`` of one parameter ``TensorDictModule``
+    (writing ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` with ``return_log_prob``,
+    the form whose draws :class:`TanhNormalSampler` and whose log-probabilities
+    :func:`tanh_normal_log_prob` reproduce.
+
+    Args:
+        actor: the actor to check.
+        user: who asks, for the error message.
+
+    Raises:
+        ValueError: the actor is not of that form (another distribution or bounds, extra
+            distribution arguments, several samples, its own generator).
+    """
+    modules = list(getattr(actor, "module", []))
+    if len(modules) != 2 or not isinstance(modules[0], TensorDictModule):
+        raise ValueError(
+            f"{user} needs a ProbabilisticActor of one parameter TensorDictModule "
+            f"and its distribution module, got {type(actor).__name__}"
+        )
+    params, dist = modules
+    problems = []
+    if dist.distribution_class is not TanhNormal:
+        problems.append(f"distribution {getattr(dist.distribution_class, '__name__', '?')}")
+    kwargs = dict(dist.distribution_kwargs)
+    for name, bound in (("low", -1.0), ("high", 1.0)):
+        value = kwargs.pop(name, bound)
+        if not bool((torch.as_tensor(value) == bound).all()):
+            problems.append(f"{name}={value}")
+    if kwargs:
+        problems.append(f"distribution kwargs {sorted(kwargs)}")
+    if not dist.return_log_prob:
+        problems.append("return_log_prob=False")
+    if dist.num_samples is not None:
+        problems.append(f"num_samples={dist.num_samples}")
+    if getattr(dist, "_generator", None) is not None:
+        problems.append("a generator of its own")
+    if list(dist.in_keys) != list(params.out_keys) or len(dist.in_keys) != 2:
+        problems.append(f"distribution in_keys {dist.in_keys} from {params.out_keys}")
+    if len(dist.dist_sample_keys) != 1:
+        problems.append(f"sample keys {dist.dist_sample_keys}")
+    if problems:
+        raise ValueError(
+            f"{user} draws a TanhNormal on [-1, 1] with its log-probability and "
+            f"nothing else; this actor has {', '.join(map(str, problems))}"
+        )
+
+
+def tanh_normal_log_prob(
+    loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor
+) -> torch.Tensor:
+    r"""The log-probability of ``action`` under ``TanhNormal(loc, scale)`` on ``[-1, 1]``, over
+    the last dimension, in plain tensor operations.
+
+    .. math::
+        u = \operatorname{atanh}(a), \qquad
+        \log \pi(a) = \sum_i \Big[\log \mathcal{N}(u_i; \mu_i, \sigma_i)
+            - 2\big(\log 2 - u_i - \mathrm{softplus}(-2 u_i)\big)\Big]
+
+    with :math:`a` clamped inside :math:`\pm(1 - \varepsilon)` before the ``atanh`` (torchrl's
+    safe inverse tanh). These are the operations, in the same order, that
+    ``TanhNormal(loc, scale).log_prob(action)`` runs through ``TransformedDistribution``,
+    ``Independent`` and ``Normal``: the same values and, through ``loc`` and ``scale``, the same
+    gradients bit for bit (tests check both), without building the distribution objects.
+
+    Args:
+        loc: the pre-tanh Gaussian's mean, ``[*B, d]``.
+        scale: its standard deviation, broadcastable to ``loc``.
+        action: actions in ``[-1, 1]``, ``[*B, d]``.
+
+    Returns:
+        ``[*B]`` log-probabilities.
+    """
+    # TransformedDistribution.log_prob: the inverse transform (torchrl's safe atanh), minus its
+    # log-Jacobian summed over the event dimension, plus the base distribution's log-density.
+    preimage = safeatanh_noeps(action)
+    jacobian = (2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))).sum(-1)
+    # Normal broadcasts its parameters; Independent sums its log-density over the event dim.
+    loc, scale = torch.broadcast_tensors(loc, scale)
+    var = scale**2
+    normal = (-((preimage - loc) ** 2) / (2 * var) - scale.log() - _LOG_SQRT_2PI).sum(-1)
+    return (0.0 - jacobian) + normal

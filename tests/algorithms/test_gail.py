@@ -27,6 +27,7 @@ from torchrl.envs import (
     set_exploration_type,
 )
 from torchrl.envs.transforms import ActionScaling, ObservationNorm
+from torchrl.objectives import ClipPPOLoss
 
 import hybrid_torchrl.algorithms.gail as gail_module
 from hybrid_torchrl.algorithms.gail import GAILConfig, load_gail, train_gail
@@ -600,3 +601,56 @@ def test_a_checkpoint_of_the_functional_ppo_layout_resumes(experts, tmp_path: Pa
     # The loss loads strictly: the resume fails unless the old names are mapped to the new.
     train_gail(make_pendulum, config, tmp_path, alpha=0.5, **kwargs)
     assert load_checkpoint(tmp_path / "checkpoint.pt")["frames"] == 512
+
+
+def _single_tensor_adam(params, lr: float) -> torch.optim.Adam:
+    return torch.optim.Adam(params, lr=lr, foreach=False)
+
+
+class _TorchrlLogProbPPOLoss(ClipPPOLoss):
+    """ClipPPOLoss as torchrl ships it, with the trainer's constructor signature."""
+
+
+@pytest.mark.parametrize(
+    ("name", "default"),
+    [("_adam", _single_tensor_adam), ("_TanhNormalClipPPOLoss", _TorchrlLogProbPPOLoss)],
+    ids=["single-tensor-adam", "torchrl-log-prob"],
+)
+def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
+    experts, tmp_path: Path, monkeypatch, name: str, default
+) -> None:
+    # The optimisers take torch's foreach path and the PPO loss scores the actions without
+    # building the TanhNormal; a seeded run must end with exactly the weights of torch's
+    # single-tensor Adam and of ClipPPOLoss's own log-probabilities.
+    kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
+    fast = train_gail(make_pendulum, small_config(), tmp_path / "fast", alpha=0.5, **kwargs)
+    made = []
+
+    def counted(*args, **kw):
+        made.append(default(*args, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(gail_module, name, counted)
+    slow = train_gail(make_pendulum, small_config(), tmp_path / "default", alpha=0.5, **kwargs)
+    assert len(made) == (2 if name == "_adam" else 1)  # policy and discriminator; the loss
+    for key, value in fast.state_dict().items():
+        assert torch.equal(value, slow.state_dict()[key]), key
+    fast_state = load_checkpoint(tmp_path / "fast" / "checkpoint.pt")
+    slow_state = load_checkpoint(tmp_path / "default" / "checkpoint.pt")
+    for part in ("ppo_loss", "disc_loss"):
+        assert _equal_states(fast_state[part], slow_state[part]), part
+    # Adam's moments too (the param groups differ by their foreach flag alone)
+    for part in ("policy_optimizer", "disc_optimizer"):
+        assert _equal_states(fast_state[part]["state"], slow_state[part]["state"]), part
+
+
+def _equal_states(first, second) -> bool:
+    if isinstance(first, torch.Tensor):
+        return isinstance(second, torch.Tensor) and torch.equal(first, second)
+    if isinstance(first, dict):
+        return first.keys() == second.keys() and all(
+            _equal_states(first[k], second[k]) for k in first
+        )
+    if isinstance(first, list | tuple):
+        return len(first) == len(second) and all(map(_equal_states, first, second))
+    return first == second

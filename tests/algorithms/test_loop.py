@@ -175,6 +175,24 @@ def test_a_finished_run_builds_and_finishes_without_a_collector(tmp_path: Path):
     assert longer.remaining_asked == [20]
 
 
+def test_the_last_batch_is_checkpointed_once_by_the_final_checkpoint(tmp_path: Path):
+    class Saving(CountingLoop):
+        def save(self) -> None:
+            saved.append(self.frames_done)
+            super().save()
+
+    # Due every 30 frames: at 30 and 60 in the loop; the one due at 90, the last batch, is the
+    # final checkpoint itself.
+    saved: list[int] = []
+    Saving(tmp_path / "a", total_frames=90).run()
+    assert saved == [30, 60, 90]
+    assert load_checkpoint(tmp_path / "a" / "checkpoint.pt")["frames"] == 90
+    # Not due at the last batch (100): the final checkpoint only.
+    saved = []
+    Saving(tmp_path / "b", total_frames=100).run()
+    assert saved == [30, 60, 90, 100]
+
+
 def test_fps_is_this_process_frames_over_this_process_loop_time(tmp_path: Path):
     with pytest.raises(Interrupt):
         CountingLoop(tmp_path, checkpoint_every=50, stop_at_frame=70).run()

@@ -18,6 +18,7 @@ from hybrid_torchrl.modules import (
     sampling_policy,
     student_policy,
 )
+from hybrid_torchrl.modules.sampler import tanh_normal_log_prob
 from tests.modules.test_builders import continuous_env
 
 PROBABILITIES = torch.tensor([0.6, 0.3, 0.1, 0.0])
@@ -180,3 +181,32 @@ def test_tanh_normal_sampler_refuses_other_actors():
         TanhNormalSampler(normal)
     with pytest.raises(ValueError, match="one parameter TensorDictModule"):
         TanhNormalSampler(TensorDictSequential(actor.module[0]))
+
+
+@pytest.mark.parametrize("batch", [[], [7]])
+def test_tanh_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch):
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=0.5)
+    td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
+    with set_exploration_type(ExplorationType.RANDOM):
+        action = actor(td.clone())["action"].detach()
+    # an action at the bound, where the safe inverse tanh's clamp matters
+    action[..., 0] = 1.0
+
+    def scored(fast: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        actor.zero_grad()
+        data = td.clone()
+        if fast:
+            params = actor.module[0](data)
+            log_prob = tanh_normal_log_prob(params["loc"], params["scale"], action)
+        else:
+            log_prob = actor.get_dist(data).log_prob(action)
+        (log_prob * torch.linspace(-1, 2, log_prob.numel()).view(log_prob.shape)).sum().backward()
+        return log_prob.detach(), [p.grad.clone() for p in actor.parameters()]
+
+    slow, slow_grads = scored(False)
+    fast, fast_grads = scored(True)
+    assert fast.shape == slow.shape == torch.Size(batch)
+    assert torch.equal(fast, slow)
+    assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))

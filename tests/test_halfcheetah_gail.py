@@ -67,6 +67,30 @@ def test_budget_rejects_bad_values(kwargs, message):
         pipeline.Budget(**kwargs)
 
 
+def test_the_envs_direct_readers_give_what_torchrls_gym_wrapper_gives():
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper
+
+    ours = pipeline.make_env(1, 3, episode_steps=40)
+    theirs = GymWrapper(
+        pipeline._Float32Observation(gym.make(pipeline.ENV_ID, max_episode_steps=40)),
+        device="cpu",
+    )
+    theirs.set_seed(3)
+    for spec in ("full_observation_spec", "full_action_spec", "full_reward_spec"):
+        assert getattr(ours, spec) == getattr(theirs, spec), spec
+    # the same random actions (torch's generator), 100 steps over two time-limit resets
+    torch.manual_seed(0)
+    first = ours.rollout(100, break_when_any_done=False)
+    torch.manual_seed(0)
+    second = theirs.rollout(100, break_when_any_done=False)
+    assert int(first["next", "truncated"].sum()) == 2
+    assert set(first.keys(True, True)) == set(second.keys(True, True))
+    for key in first.keys(True, True):
+        a, b = first[key], second[key]
+        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), key
+
+
 def test_gail_budget_rounds_down_to_whole_discriminator_rounds():
     budget = pipeline.Budget(gail_steps=10_000, frames_per_batch=1024)
     assert budget.round_frames == 3072

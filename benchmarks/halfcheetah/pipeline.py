@@ -187,6 +187,30 @@ class _Float32Observation(gym.ObservationWrapper):
         return observation.astype(np.float32)
 
 
+class _BoxGymWrapper(GymWrapper):
+    """torchrl's GymWrapper with direct readers for an env of flat float32 ``Box`` spaces.
+
+    GymLikeEnv's ``read_action``, ``read_obs`` and ``read_reward``, the hooks it has env
+    wrappers override, look the specs up and run their general ``to_numpy`` / ``encode`` at
+    every step: some 160 of the 640 Python calls of a HalfCheetah step, for what is here one
+    conversion each. These give the same tensors (dtype, shape and values; checked over a
+    rollout with resets), and the rest of the step (done flags, ``_step_proc_data``, the
+    collector's ``step_and_maybe_reset``) stays torchrl's.
+    """
+
+    def read_action(self, action: torch.Tensor) -> np.ndarray:
+        # Bounded.to_numpy(action, safe=False)
+        return action.detach().cpu().numpy()
+
+    def read_obs(self, observations: np.ndarray) -> dict[str, torch.Tensor]:
+        # the observation spec's encode: a float32 tensor of the spec's shape, (17,) here
+        return {"observation": torch.as_tensor(observations, dtype=torch.float32)}
+
+    def read_reward(self, reward: float) -> torch.Tensor:
+        # the reward spec's encode: float32, shape (1,)
+        return torch.as_tensor(reward, dtype=torch.float32).reshape(1)
+
+
 def make_env(
     num_envs: int = 1, seed: int = 0, device: str | torch.device = "cpu", *, episode_steps: int
 ) -> EnvBase:
@@ -194,7 +218,8 @@ def make_env(
 
     A gymnasium wrapper casts the observation (numpy's float64 -> float32 rounding: the values
     torchrl's ``DoubleToFloat`` gives), so torchrl steps the env without a transform of its own:
-    a TransformedEnv layer costs more per step than the simulation itself.
+    a TransformedEnv layer costs more per step than the simulation itself. torchrl's GymWrapper
+    reads the action, observation and reward with direct conversions (:class:`_BoxGymWrapper`).
 
     Args:
         num_envs: must be 1 (the benchmark runs one env, as imitation's side does).
@@ -204,7 +229,7 @@ def make_env(
     """
     if num_envs != 1:
         raise ValueError(f"the HalfCheetah benchmark runs one env, got num_envs={num_envs}")
-    env = GymWrapper(
+    env = _BoxGymWrapper(
         _Float32Observation(gym.make(ENV_ID, max_episode_steps=episode_steps)),
         device=device,
     )

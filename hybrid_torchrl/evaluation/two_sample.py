@@ -340,11 +340,18 @@ def _stratified_folds(
 
 def _resample_counts(label: Tensor, generator: torch.Generator) -> Tensor:
     """How often each episode is drawn when each class's episodes are resampled with
-    replacement."""
+    replacement.
+
+    A class whose draws hit a single distinct episode is drawn again: its one episode would
+    sit in one fold, and the fit that holds that fold out would have no episode of the class to
+    learn from (with two episodes in a class, half of the draws are such)."""
     counts = torch.zeros(len(label), dtype=torch.double)
     for value in (True, False):
         members = torch.nonzero(label == value).squeeze(-1)
-        draws = members[torch.randint(len(members), (len(members),), generator=generator)]
+        while True:
+            draws = members[torch.randint(len(members), (len(members),), generator=generator)]
+            if len(members) < 2 or bool((draws != draws[0]).any()):
+                break
         counts.index_add_(0, draws, torch.ones(len(draws), dtype=torch.double))
     return counts
 
@@ -378,19 +385,24 @@ class _Discriminant:
         """Per episode: how many of its windows the fit without its fold labels right."""
         right = torch.zeros(len(label), dtype=torch.double)
         window_label = label[self.owner]
-        for k in range(int(fold.max()) + 1):
-            train = (fold != k) & (fold >= 0)
-            weight = counts * train
-            windows = weight * self.windows
-            n = windows.sum()
-            target = torch.where(
-                label,
-                1.0 / windows[label].sum().clamp(min=1),
-                -1.0 / windows[~label].sum().clamp(min=1),
-            )
-            gram = torch.einsum("e,eij->ij", weight, self.grams) / n + torch.diag(self.penalty)
-            rhs = (weight * target) @ self.sums / n
-            w = torch.linalg.solve(gram, rhs)
+        folds = torch.arange(int(fold.max()) + 1)
+        # Row k: each episode's weight in the fit that holds out fold k. All folds' Gram sums
+        # come from one product, which reads the episodes' Gram matrices once instead of once
+        # per fold (they are the bulk of the memory this touches).
+        weight = counts * ((fold != folds[:, None]) & (fold >= 0))  # [K, E]
+        windows = weight * self.windows
+        n = windows.sum(1, keepdim=True)
+        target = torch.where(
+            label,
+            1.0 / (windows * label).sum(1, keepdim=True).clamp(min=1),
+            -1.0 / (windows * ~label).sum(1, keepdim=True).clamp(min=1),
+        )
+        size = self.grams.shape[-1]
+        gram = (weight @ self.grams.reshape(len(label), -1)).reshape(-1, size, size)
+        gram = gram / n[:, :, None] + torch.diag(self.penalty)
+        rhs = (weight * target) @ self.sums / n
+        for k in folds.tolist():
+            w = torch.linalg.solve(gram[k], rhs[k])
             held = (fold == k)[self.owner]
             agent = (self.z[held] @ w) > 0
             right.index_add_(0, self.owner[held], (agent == window_label[held]).double())

@@ -278,17 +278,24 @@ def footage_steps(run: Run) -> int | None:
     if task.make_footage_env is None or run.config.evaluation.clip_episodes == 0:
         return None
     fps = task.rollout_metadata.get("fps")
-    if not fps or fps <= 0 or not task.footage_seconds > 0:
+    seconds = footage_seconds(run)
+    if not fps or fps <= 0 or not seconds > 0:
         raise ValueError(
             f"task {task.name!r}: footage needs rollout_metadata['fps'] > 0 and "
-            f"footage_seconds > 0, got {task.rollout_metadata!r} and {task.footage_seconds!r}"
+            f"footage_seconds > 0, got {task.rollout_metadata!r} and {seconds!r}"
         )
-    return max(1, round(task.footage_seconds * fps))
+    return max(1, round(seconds * fps))
+
+
+def footage_seconds(run: Run) -> float:
+    """Seconds of play per footage episode: ``evaluation.footage_seconds``, else the task's."""
+    seconds = run.config.evaluation.footage_seconds
+    return run.task.footage_seconds if seconds is None else seconds
 
 
 def record_footage(run: Run, name: str, policy: Policy, path: Path) -> ExpertDataset | None:
     """``evaluation.clip_episodes`` episodes of ``policy`` with frames a person can judge, at
-    ``path``, each cut after ``task.footage_seconds`` of play; the games are the rollouts' first
+    ``path``, each cut after :func:`footage_seconds` of play; the games are the rollouts' first
     ones. ``None`` (and nothing written) when the task has no footage env or none is asked."""
     task = run.task
     max_steps = footage_steps(run)
@@ -313,7 +320,7 @@ def record_footage(run: Run, name: str, policy: Policy, path: Path) -> ExpertDat
             **task.metadata,
             **task.rollout_metadata,
             "footage": True,
-            "footage_seconds": task.footage_seconds,
+            "footage_seconds": footage_seconds(run),
             "footage_max_steps": max_steps,
         },
         progress=run.progress,

@@ -104,6 +104,8 @@ class EvaluationConfig:
     clip_episodes: int = 2
     """Episodes per agent recorded with frames a person can judge, for blind-test clips (envs
     whose rollouts cannot be rendered from their state)."""
+    footage_seconds: float | None = None
+    """Seconds of play per footage episode; ``None``: the task's own (a minute of Gopher)."""
     student_actions: str = "greedy"
     """How the students act when they play: their most likely action (``"greedy"``: the argmax
     of a discrete student's logits, a continuous student's median action) or an action drawn
@@ -113,6 +115,10 @@ class EvaluationConfig:
         _positive("evaluation", self, "episodes", "num_envs")
         if self.clip_episodes < 0:
             raise ValueError(f"evaluation.clip_episodes must be >= 0, got {self.clip_episodes}")
+        if self.footage_seconds is not None and not self.footage_seconds > 0:
+            raise ValueError(
+                f"evaluation.footage_seconds must be > 0 or null, got {self.footage_seconds}"
+            )
         if self.student_actions not in STUDENT_ACTIONS:
             raise ValueError(
                 f"evaluation.student_actions must be one of {STUDENT_ACTIONS}, got "

@@ -111,6 +111,19 @@ def test_folds_keep_every_episode_on_one_side():
     assert torch.equal(right, by_hand)
 
 
+def test_a_resample_draws_two_distinct_episodes_of_each_class():
+    # With two episodes a class, half of the plain draws repeat one episode; such a class fits
+    # in one fold, and the fit that holds it out would learn from no episode of it.
+    label = torch.tensor([True, True, False, False, False])
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(200):
+        counts = two_sample._resample_counts(label, generator)
+        assert counts[label].sum() == 2 and counts[~label].sum() == 3
+        assert (counts[label] > 0).sum() == 2 and (counts[~label] > 0).sum() >= 2
+        fold = two_sample._stratified_folds(label, counts, generator, 5)
+        assert int(fold.max()) + 1 == 2  # two folds, each with an episode of each class
+
+
 def test_the_discriminant_by_hand():
     # One feature: agents at +1 (and one at +3), references at -1 (and one at -3). The balanced
     # ridge solution puts the threshold between the classes and labels every window right.

@@ -29,11 +29,13 @@ class TorcsTorchRLEnv(EnvBase):
         **kwargs: :class:`TorcsEnv` arguments (track, car, obstacles, time limit, ...).
 
     Examples:
-        Not run as a doctest: it races on the real TORCS (``tests/envs/test_torcs_sim.py``).
+        It races on the real TORCS (``hybrid-torchrl torcs install``); 100 random actions:
 
-        >>> env = TorcsTorchRLEnv(track="g-track-1")  # doctest: +SKIP
-        >>> env.rollout(100)["next", "distance_raced"][-1]  # doctest: +SKIP
-        >>> env.close()  # doctest: +SKIP
+        >>> env = TorcsTorchRLEnv(track="g-track-1")
+        >>> rollout = env.rollout(100)
+        >>> rollout["next", "distance_raced"].shape, rollout["next", "reward"].shape
+        (torch.Size([100]), torch.Size([100, 1]))
+        >>> env.close()
     """
 
     def __init__(self, *, device: str | torch.device = "cpu", **kwargs: Any) -> None:

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 # The `atari` extra is part of `dev`: without ale-py these tests fail here, not skip.
@@ -92,11 +91,12 @@ def test_gopher_footage_then_blindtest_clips(tmp_path: Path) -> None:
             "evaluation.num_envs=1",
             "evaluation.clip_episodes=1",
             "env.game.max_episode_steps=120",
+            # 6 s of play (90 agent steps) per footage episode keeps the test short; Gopher's
+            # screen stands still for its first ~60 steps, so the clips show the whole episode.
+            "evaluation.footage_seconds=6",
         ],
     )
-    # 6 s of play (90 agent steps) per footage episode keeps the test short; Gopher's screen
-    # stands still for its first ~60 steps, so the clips show the whole episode.
-    task = replace(gopher_task(config), footage_seconds=6.0)
+    task = gopher_task(config)
     run = open_run(task, config, tmp_path / "run", progress=False)
     layout = run.layout
     agents = {"human_proxy": GopherHumanProxy(seed=3), "dqn": RandomPolicy(seed=4)}

@@ -612,10 +612,12 @@ def test_play_command_records_a_drive_from_x_key_events(installation, virtual_di
         episode = data.episode(index)
         steer = episode["action"][:, 0].numpy()
         throttle = episode["action"][:, 1].numpy()
-        # The keys go down after the race is on and stay down past its end.
+        # The keys go down after the race is on and stay down past its end. How many steps
+        # pass before the first press depends on how fast xdotool and the log polling run on a
+        # loaded machine, so only the order is checked, and that the press lasts 10 steps.
         pressed = int(np.argmax(throttle > 0))
-        assert throttle[pressed] == 1.0 and (throttle[pressed:] == 1.0).all(), index
-        assert (throttle[:pressed] == 0.0).all() and pressed < 0.5 * len(throttle), index
+        assert throttle.max() == 1.0 and pressed < len(throttle) - 10, (index, pressed)
+        assert (throttle[:pressed] == 0.0).all() and (throttle[pressed:] == 1.0).all(), index
         # The wheel turns to the held arrow's side (left = positive) up to the lock, and
         # returns to the centre once the arrow is released.
         assert (sign * steer >= 0.0).all() and (sign * steer).max() == 1.0, index

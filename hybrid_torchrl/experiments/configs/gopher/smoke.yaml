@@ -31,9 +31,11 @@ evaluation:
   episodes: 8
   num_envs: 4
   clip_episodes: 1
+  footage_seconds: 6    # 90 steps: a footage episode of the screen env costs tens of ms a step
 c2st:
   permutations: 19    # p-values down to 0.05: enough to exercise the test, at a fifth of its cost
   bootstrap: 50
+  control_episodes: 8   # as many as each agent plays
 paper_departures:
   dqn.total_frames: "smoke: toy size, for tests only"
   dqn.batch_size: "smoke: toy size, for tests only"

@@ -12,8 +12,9 @@ Figures (agent steps per second, frame skip 4; higher is better for every metric
   preprocessing in torch). Baseline: gymnasium's ``ALE/Gopher-v5`` at frame skip 4 without any
   preprocessing, stepped directly with random actions.
 
-Baseline and candidates are timed in turns within each repeat (the machine is shared), the
-first batch of each is a warm-up, and each figure is the median over the repeats. Prints the
+Baseline and candidates are timed in turns within each repeat (the machine is shared), each
+built anew for its turn and closed after it so that no other env is alive while one is timed;
+the first batch of each turn is a warm-up, and each figure is the median over the repeats. Prints the
 thread counts, then one JSON object per figure.
 
 Run: ``.venv/bin/python benchmarks/bench_gopher_env.py [--quick] [--num-envs 8] [--repeats 5]``.
@@ -38,9 +39,12 @@ from common import note, setup_threads  # noqa: E402
 from hybrid_torchrl.envs.atari import GOPHER_ENV_ID, make_gopher_env
 from hybrid_torchrl.envs.atari.constants import DEFAULT_MAX_EPISODE_STEPS, GOPHER_ROM
 
+Timer = Callable[[int], float]
 
-def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> Callable[[int], float]:
-    """ale-py's vector env with the settings ``make_gopher_env`` uses; returns a timer."""
+
+def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> tuple[Timer, Callable]:
+    """ale-py's vector env with the settings ``make_gopher_env`` uses; returns a timer and
+    the env's ``close``."""
     from ale_py.vector_env import AtariVectorEnv
 
     env = AtariVectorEnv(
@@ -62,11 +66,12 @@ def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> Callable[[
             env.step(rng.integers(0, num_actions, num_envs))
         return steps * num_envs / (time.perf_counter() - start)
 
-    return run
+    return run, env.close
 
 
-def raw_single_stepper(seed: int) -> Callable[[int], float]:
-    """gymnasium's ALE/Gopher-v5 at frame skip 4, no preprocessing; returns a timer."""
+def raw_single_stepper(seed: int) -> tuple[Timer, Callable]:
+    """gymnasium's ALE/Gopher-v5 at frame skip 4, no preprocessing; returns a timer and the
+    env's ``close``."""
     import ale_py
     import gymnasium as gym
 
@@ -83,11 +88,11 @@ def raw_single_stepper(seed: int) -> Callable[[int], float]:
                 env.reset()
         return steps / (time.perf_counter() - start)
 
-    return run
+    return run, env.close
 
 
-def collector_stepper(collector: Collector, frames_per_batch: int) -> Callable[[int], float]:
-    """Returns a timer of one collector batch."""
+def collector_stepper(collector: Collector, frames_per_batch: int) -> tuple[Timer, Callable]:
+    """Returns a timer of one collector batch, and the collector's ``shutdown``."""
     iterator = iter(collector)
 
     def run(_: int) -> float:
@@ -95,7 +100,7 @@ def collector_stepper(collector: Collector, frames_per_batch: int) -> Callable[[
         next(iterator)
         return frames_per_batch / (time.perf_counter() - start)
 
-    return run
+    return run, collector.shutdown
 
 
 def main() -> None:
@@ -135,45 +140,52 @@ def main() -> None:
         f"frames_per_batch: {fpb}, single_frames: {args.single_frames}, repeats: {args.repeats}"
     )
 
-    collectors = {
-        "vector_collector": Collector(
-            make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
-            None,
-            frames_per_batch=fpb,
-            total_frames=-1,
+    # Each contender is built, warmed up, timed and closed in turn, so that no other env is
+    # alive while one is timed: two idle vector envs beside the timed one (each with its
+    # emulators and ale-py thread pool) slowed raw AtariVectorEnv(8) by 6-24 % in four paired
+    # trials here, and the figures moved with which envs happened to be alive.
+    makers: dict[str, Callable[[], tuple[Timer, Callable]]] = {
+        "raw_vector": lambda: raw_vector_stepper(n, args.num_threads, args.seed),
+        "raw_single": lambda: raw_single_stepper(args.seed),
+        "vector_collector": lambda: collector_stepper(
+            Collector(
+                make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
+                None,
+                frames_per_batch=fpb,
+                total_frames=-1,
+            ),
+            fpb,
         ),
-        "vector_collector_same_td": Collector(
-            make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
-            None,
-            frames_per_batch=fpb,
-            total_frames=-1,
-            return_same_td=True,
+        "vector_collector_same_td": lambda: collector_stepper(
+            Collector(
+                make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
+                None,
+                frames_per_batch=fpb,
+                total_frames=-1,
+                return_same_td=True,
+            ),
+            fpb,
         ),
-        "single_collector": Collector(
-            make_gopher_env(backend="single", seed=args.seed),
-            None,
-            frames_per_batch=args.single_frames,
-            total_frames=-1,
+        "single_collector": lambda: collector_stepper(
+            Collector(
+                make_gopher_env(backend="single", seed=args.seed),
+                None,
+                frames_per_batch=args.single_frames,
+                total_frames=-1,
+            ),
+            args.single_frames,
         ),
-    }
-    timers: dict[str, Callable[[int], float]] = {
-        "raw_vector": raw_vector_stepper(n, args.num_threads, args.seed),
-        "raw_single": raw_single_stepper(args.seed),
-        "vector_collector": collector_stepper(collectors["vector_collector"], fpb),
-        "vector_collector_same_td": collector_stepper(collectors["vector_collector_same_td"], fpb),
-        "single_collector": collector_stepper(collectors["single_collector"], args.single_frames),
     }
     steps = {"raw_vector": fpb // n, "raw_single": args.single_frames}
-    for name, timer in timers.items():
-        timer(steps.get(name, 0))  # warm-up, not counted
-    results: dict[str, list[float]] = {name: [] for name in timers}
-    names = list(timers)
+    results: dict[str, list[float]] = {name: [] for name in makers}
+    names = list(makers)
     for repeat in range(args.repeats):
         # Alternate the order so that drifts in the machine's load hit every figure alike.
         for name in names if repeat % 2 == 0 else names[::-1]:
-            results[name].append(timers[name](steps.get(name, 0)))
-    for collector in collectors.values():
-        collector.shutdown()
+            timer, close = makers[name]()
+            timer(steps.get(name, 0))  # warm-up, not counted
+            results[name].append(timer(steps.get(name, 0)))
+            close()
 
     median = {name: statistics.median(values) for name, values in results.items()}
     figures = (

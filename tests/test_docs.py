@@ -24,11 +24,9 @@ PAGES_WITH_EXAMPLES = sorted(
     if "_build" not in path.parts and ">>> " in path.read_text()
 )
 
-SKIPPED_EXAMPLES = {
-    # It races on the real TORCS; tests/envs/test_torcs_sim.py drives the same env.
-    "envs/torcs/torchrl_env.py",
-}
-"""The only modules whose docstring examples may carry ``+SKIP``, each with its reason."""
+SKIPPED_EXAMPLES: set[str] = set()
+"""The only modules whose docstring examples may carry ``+SKIP``, each with its reason in a
+comment (none now: TORCS is installed by the test command, so its env's example runs too)."""
 
 
 def sphinx_build(source: Path, out: Path) -> subprocess.CompletedProcess[str]:

@@ -26,7 +26,6 @@ env:
     terminal_on_life_loss: true
 dqn:
   total_frames: 1000000
-  lr: 5.0e-4
   batch_size: 128
   update_every: 16
   buffer_size: 1000000
@@ -55,7 +54,6 @@ evaluation:
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
   dqn.total_frames: "cpu budget: 1M frames of the compact-state MLP teacher take about 25 minutes on 2 cores"
-  dqn.lr: "cpu budget: the MLP teacher takes larger steps than Table I's CNN"
   dqn.batch_size: "cpu budget: fewer, larger updates (128 transitions per 16 frames samples each transition 8 times, as Table I's 32 per 4 frames does)"
   dqn.update_every: "128 transitions per 16 frames: Table I's replay ratio (32 per 4 frames) in fewer, larger updates"
   dqn.loss_function: "DeepMind's DQN training convention (Huber loss) for the compact-state teacher"

@@ -144,28 +144,16 @@ def main() -> None:
     # alive while one is timed: two idle vector envs beside the timed one (each with its
     # emulators and ale-py thread pool) slowed raw AtariVectorEnv(8) by 6-24 % in four paired
     # trials here, and the figures moved with which envs happened to be alive.
+    def vector_collector(**options) -> tuple[Timer, Callable]:
+        env = make_gopher_env(n, seed=args.seed, num_threads=args.num_threads)
+        collector = Collector(env, None, frames_per_batch=fpb, total_frames=-1, **options)
+        return collector_stepper(collector, fpb)
+
     makers: dict[str, Callable[[], tuple[Timer, Callable]]] = {
         "raw_vector": lambda: raw_vector_stepper(n, args.num_threads, args.seed),
         "raw_single": lambda: raw_single_stepper(args.seed),
-        "vector_collector": lambda: collector_stepper(
-            Collector(
-                make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
-                None,
-                frames_per_batch=fpb,
-                total_frames=-1,
-            ),
-            fpb,
-        ),
-        "vector_collector_same_td": lambda: collector_stepper(
-            Collector(
-                make_gopher_env(n, seed=args.seed, num_threads=args.num_threads),
-                None,
-                frames_per_batch=fpb,
-                total_frames=-1,
-                return_same_td=True,
-            ),
-            fpb,
-        ),
+        "vector_collector": lambda: vector_collector(),
+        "vector_collector_same_td": lambda: vector_collector(return_same_td=True),
         "single_collector": lambda: collector_stepper(
             Collector(
                 make_gopher_env(backend="single", seed=args.seed),

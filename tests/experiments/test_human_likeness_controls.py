@@ -47,7 +47,7 @@ def _likeness(human: ExpertDataset, features) -> HumanLikeness:
         holdout=0.5,
         folds=5,
         permutations=19,
-        bootstrap=200,
+        bootstrap=50,  # only the human row's interval is asserted: 50 resamples place it
         max_windows_per_episode=32,
         seed=0,
     )

@@ -113,14 +113,9 @@ class TanhNormalSampler(TensorDictModuleBase):
             preimage = loc + eps * scale
             limit = 1.0 - torch.finfo(preimage.dtype).resolution
             action = preimage.tanh().clamp(-limit, limit)
-            normal = (-((preimage - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(
-                -1
-            )
-            jacobian = (
-                2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))
-            ).sum(-1)
+            log_prob = _normal_log_density(preimage, loc, scale) - _tanh_log_jacobian(preimage)
             tensordict.set(self._action_key, action)
-            tensordict.set(self._log_prob_key, normal - jacobian)
+            tensordict.set(self._log_prob_key, log_prob)
         return tensordict
 
 
@@ -200,9 +195,18 @@ def tanh_normal_log_prob(
     # TransformedDistribution.log_prob: the inverse transform (torchrl's safe atanh), minus its
     # log-Jacobian summed over the event dimension, plus the base distribution's log-density.
     preimage = safeatanh_noeps(action)
-    jacobian = (2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))).sum(-1)
+    jacobian = _tanh_log_jacobian(preimage)
     # Normal broadcasts its parameters; Independent sums its log-density over the event dim.
     loc, scale = torch.broadcast_tensors(loc, scale)
-    var = scale**2
-    normal = (-((preimage - loc) ** 2) / (2 * var) - scale.log() - _LOG_SQRT_2PI).sum(-1)
-    return (0.0 - jacobian) + normal
+    return (0.0 - jacobian) + _normal_log_density(preimage, loc, scale)
+
+
+def _normal_log_density(x: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``Normal(loc, scale).log_prob(x)`` summed over the last dimension, in its operations."""
+    return (-((x - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
+
+
+def _tanh_log_jacobian(preimage: torch.Tensor) -> torch.Tensor:
+    """``log |d tanh(u) / du|`` summed over the last dimension, as torch's ``TanhTransform``
+    computes it (``2 (log 2 - u - softplus(-2u))``)."""
+    return (2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))).sum(-1)

@@ -13,7 +13,7 @@ cd "$root"
 python="${PYTHON:-python3.11}"
 command -v "$python" >/dev/null 2>&1 || python=python3
 venv="${IMITATION_VENV:-$root/.venv-imitation}"
-stamp="$venv/.installed-$(cksum <scripts/setup-imitation.sh | cut -d' ' -f1)"
+stamp="$venv/.installed-$(cat scripts/setup-imitation.sh scripts/install-torch.sh | cksum | cut -d' ' -f1)"
 [ -f "$stamp" ] && exit 0
 
 [ -x "$venv/bin/python" ] || "$python" -m venv "$venv"
@@ -24,8 +24,7 @@ pip=("$venv/bin/python" -m pip --disable-pip-version-check -q)
 torch_version="${TORCH_VERSION:-2.13.0}"
 if ! "$venv/bin/python" -c "import torch" >/dev/null 2>&1; then
   echo "[setup-imitation] installing torch==$torch_version"
-  "${pip[@]}" install "torch==$torch_version" ||
-    "${pip[@]}" install "torch==$torch_version" --index-url https://download.pytorch.org/whl/cpu
+  bash "$root/scripts/install-torch.sh" "$venv/bin/python" "torch==$torch_version"
 fi
 echo "[setup-imitation] installing imitation 1.0.1, gymnasium 0.29.1, mujoco 2.3.7"
 "${pip[@]}" install "torch==$("$venv/bin/python" -c 'import torch; print(torch.__version__)')" \

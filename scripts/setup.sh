@@ -10,7 +10,7 @@ python="${PYTHON:-python3.11}"
 command -v "$python" >/dev/null 2>&1 || python=python3
 extras="atari${1:+,$1}"
 venv="$root/.venv"
-stamp="$venv/.installed-$extras-$(cat pyproject.toml scripts/setup.sh | cksum | cut -d' ' -f1)"
+stamp="$venv/.installed-$extras-$(cat pyproject.toml scripts/setup.sh scripts/install-torch.sh | cksum | cut -d' ' -f1)"
 [ -f "$stamp" ] && exit 0
 
 if [ ! -x "$venv/bin/python" ]; then
@@ -26,19 +26,8 @@ pip=("$venv/bin/python" -m pip --disable-pip-version-check -q)
 "${pip[@]}" install --upgrade pip >/dev/null
 
 if ! "$venv/bin/python" -c "import torch" >/dev/null 2>&1; then
-  # PyPI's default Linux torch wheel is a multi-GB CUDA build. Without a GPU, take a CPU build:
-  # the one a local wheelhouse offers if pip picks a +cpu wheel, else PyTorch's CPU index.
-  spec="${TORCH_SPEC:-torch==2.13.0}"
-  if command -v nvidia-smi >/dev/null 2>&1; then
-    "${pip[@]}" install "$spec"
-  else
-    picked=$("$venv/bin/python" -m pip install --dry-run --no-deps --quiet --report - "$spec" 2>/dev/null |
-      "$venv/bin/python" -c "import json,sys; r=json.load(sys.stdin); print(r['install'][0]['download_info']['url'] if r['install'] else '')" || true)
-    case "$picked" in
-      *cpu*) "${pip[@]}" install "$spec" ;;
-      *) "${pip[@]}" install "$spec" --index-url https://download.pytorch.org/whl/cpu ;;
-    esac
-  fi
+  # PyPI's default Linux torch wheel is a multi-GB CUDA build: without a GPU, a CPU build.
+  bash "$root/scripts/install-torch.sh" "$venv/bin/python" "${TORCH_SPEC:-torch==2.13.0}"
 fi
 "${pip[@]}" install -e ".[$extras]"
 rm -f "$venv"/.installed-*

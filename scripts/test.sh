@@ -14,4 +14,6 @@ fi
 ruff check .
 ruff format --check .
 lint-imports
-python -m pytest "$@"
+# One worker per core (pytest-xdist); tests that share a session fixture run on one worker
+# (tests/conftest.py). Arguments after the script's name go to pytest and win over these.
+python -m pytest -n auto --dist loadgroup "$@"

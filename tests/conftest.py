@@ -1,5 +1,5 @@
-"""Shared by the tests of several folders: one Apple and one Gopher smoke run, and a Ray
-instance bound to the loopback interface."""
+"""Shared by the tests of several folders: one Apple and one Gopher smoke run, a Ray instance
+bound to the loopback interface, and how the suite splits across pytest-xdist workers."""
 
 from __future__ import annotations
 
@@ -14,6 +14,29 @@ import torch
 from hybrid_torchrl.cli import main
 
 CLI = [sys.executable, "-m", "hybrid_torchrl.cli"]
+
+SHARED_FIXTURES = ("apple_smoke_run", "gopher_smoke_run", "loopback_ray")
+"""Under pytest-xdist (``scripts/test.sh`` runs the suite with a worker per core), the tests that
+use one of these go to one worker, as one ``xdist_group``: a session fixture is built once per
+worker and each smoke run takes minutes, and two Ray instances would contend for the machine's
+CPUs, which each one claims whole."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        # A worker per core already fills the machine: torch's intra-op threads, one per core
+        # by default, would only contend with the other workers.
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(workers)))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        shared = next((name for name in SHARED_FIXTURES if name in item.fixturenames), None)
+        if shared is not None:
+            item.add_marker(pytest.mark.xdist_group(shared))
 
 
 @pytest.fixture(scope="session")

@@ -55,9 +55,17 @@ def _likeness(human: ExpertDataset, features) -> HumanLikeness:
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("env", ["apple", "gopher"])
-def test_controls_on_real_rollouts(env, apple_smoke_run, gopher_smoke_run, tmp_path):
-    run_dir = {"apple": apple_smoke_run, "gopher": gopher_smoke_run}[env]
+@pytest.mark.parametrize(
+    "env",
+    # Each case asks for its own game's smoke run only, so that under pytest-xdist it joins
+    # that run's worker (tests/conftest.py) and the other game's run is not built for it.
+    [
+        pytest.param(env, marks=pytest.mark.xdist_group(f"{env}_smoke_run"))
+        for env in ("apple", "gopher")
+    ],
+)
+def test_controls_on_real_rollouts(env, request, tmp_path):
+    run_dir = request.getfixturevalue(f"{env}_smoke_run")
     rollouts = _controls(env, run_dir, tmp_path)
     task = TASKS[env](load_config(env, "smoke"))
     features = task.judge_features

@@ -29,7 +29,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, MultiStepTransform
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate
 from torchrl.record.loggers import Logger
@@ -104,6 +104,12 @@ class DDPGConfig:
     noise_sigma: float = 0.2
     noise_theta: float = 0.15
     """OU mean-reversion rate (only for ``noise="ou"``)."""
+    noise_dt: float = 0.01
+    """Time step of the OU process per agent step (only for ``noise="ou"``): each step moves the
+    noise by ``theta * (0 - x) * dt + sigma * sqrt(dt) * N(0, 1)``. Baselines' ``1e-2`` is a
+    slow random walk that starts from 0 at each episode and forgets its past only over
+    ``1 / (theta * dt)`` steps; ``dt = 1`` (the gym_torcs DDPG's) is noise of stationary size
+    about ``sigma / sqrt(2 theta)`` that changes sign within a few steps."""
     noise_sigma_end: float | None = None
     """Anneal the noise scale linearly to ``noise_sigma_end`` over ``noise_annealing_frames``;
     ``None`` keeps it constant, as Baselines does."""
@@ -112,6 +118,10 @@ class DDPGConfig:
     critic_hidden: list[int] = field(default_factory=lambda: [64, 64])
     max_grad_norm: float | None = None
     """Clip each network's gradient norm (Baselines' ``clip_norm``, default off)."""
+    n_steps: int = 1
+    """Steps of the critic's TD target (torchrl's ``MultiStepTransform``): ``n_steps`` rewards,
+    discounted, then ``gamma ** n_steps`` times the target critic's value of the target actor's
+    action (1: the one-step target of the paper's Algorithm 2 and of Baselines)."""
     eval_every: int = 0
     """Frames between greedy validation episodes (``mu(s)``, no noise); the best actor evaluated
     becomes the teacher (DDPG's actor can collapse late in training). 0: no evaluation, the
@@ -147,12 +157,14 @@ class DDPGConfig:
                 raise ValueError(f"ddpg.{name} must be > 0, got {value}")
         if self.warmup_frames < 0:
             raise ValueError(f"ddpg.warmup_frames must be >= 0, got {self.warmup_frames}")
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
+            raise ValueError(f"ddpg.n_steps must be an int >= 1, got {self.n_steps!r}")
         if self.eval_every < 0 or self.eval_episodes <= 0:
             raise ValueError(
                 f"ddpg needs eval_every >= 0 (0: off) and eval_episodes > 0, got "
                 f"{self.eval_every}, {self.eval_episodes}"
             )
-        for name in ("critic_lr", "actor_lr", "noise_sigma", "noise_theta"):
+        for name in ("critic_lr", "actor_lr", "noise_sigma", "noise_theta", "noise_dt"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ddpg.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1:
@@ -204,8 +216,7 @@ def _make_exploration(config: DDPGConfig, env: EnvBase, device: torch.device) ->
             annealing_num_steps=config.noise_annealing_frames,
             theta=config.noise_theta,
             sigma=config.noise_sigma,
-            # Baselines' OU steps with dt = 0.01 as well.
-            dt=0.01,
+            dt=config.noise_dt,
             device=device,
         )
     return AdditiveGaussianModule(
@@ -375,6 +386,12 @@ class _DDPGLoop(TrainingLoop):
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
+        backend = self.backend
+        if config.n_steps > 1 and backend and backend.num_workers > 1 and not backend.sync:
+            raise ValueError(
+                f"ddpg.n_steps={config.n_steps} needs every batch from the same envs: use "
+                f"collector.sync=true with {backend.num_workers} workers, or one worker"
+            )
         collector = self.training_collector(
             self.policy,
             remaining_frames,
@@ -385,12 +402,16 @@ class _DDPGLoop(TrainingLoop):
             storage=LazyTensorStorage(config.buffer_size, device=self.device),
             batch_size=config.batch_size,
         )
+        # Holds the last n_steps steps of every env until the next batch completes them.
+        self.multi_step = (
+            MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
+        )
         self.validation.start(self.frames_done)
         return collector
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
         config = self.config
-        self.buffer.extend(batch.reshape(-1))
+        self._store(batch)
         self.exploration.step(batch.numel())
         if self.on_batch is not None:
             self.on_batch(batch)
@@ -424,6 +445,17 @@ class _DDPGLoop(TrainingLoop):
                 self.cycle_losses = []
             values["train/noise_scale"] = _noise_scale(self.exploration)
         return values
+
+    def _store(self, batch: TensorDictBase) -> None:
+        """Puts a collected batch into the replay buffer, as n-step transitions when asked."""
+        if self.multi_step is None:
+            self.buffer.extend(batch.reshape(-1))
+            return
+        # [envs, T] with time last, the same envs in the same rows batch after batch.
+        steps = batch.reshape(-1, batch.shape[-1]) if batch.ndim != 1 else batch.unsqueeze(0)
+        transitions = self.multi_step.inv(steps.copy())
+        if transitions is not None:  # None while fewer than n_steps steps were collected
+            self.buffer.extend(transitions.reshape(-1))
 
     def checkpoint_due(self, last_checkpoint: int) -> bool:
         # Baselines' epochs: a checkpoint closes each one.

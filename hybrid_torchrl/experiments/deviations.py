@@ -312,6 +312,7 @@ def _torcs() -> tuple[PaperSetting, ...]:
         PaperSetting("ddpg.rollout_steps", f"Rollout steps ({table})", 100),
         PaperSetting("ddpg.buffer_size", f"Replay memory ({table})", 1e6),
         PaperSetting("ddpg.gamma", f"Discount rate ({table})", 0.99),
+        PaperSetting("ddpg.n_steps", "DDPG critic target steps (Algorithm 2: one-step targets)", 1),
         PaperSetting(
             "ddpg.tau",
             f"Target network update tau ({table}: 10)",

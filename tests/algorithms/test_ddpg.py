@@ -9,12 +9,13 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import Compose, DoubleToFloat, EnvBase, GymWrapper, TransformedEnv
 from torchrl.envs.transforms import ActionScaling
 
 from hybrid_torchrl.algorithms.common import check_continuous_env
-from hybrid_torchrl.algorithms.ddpg import DDPGConfig, load_ddpg, train_ddpg
+from hybrid_torchrl.algorithms.ddpg import DDPGConfig, _make_exploration, load_ddpg, train_ddpg
 from hybrid_torchrl.algorithms.selection import VALIDATION_SEED_OFFSET, greedy_return
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import deterministic_policy, make_ddpg_actor
@@ -123,11 +124,73 @@ def test_defaults_are_table_iii() -> None:
         ({"warmup_frames": -1}, "warmup_frames"),
         ({"eval_every": -1}, "eval_every >= 0"),
         ({"eval_episodes": 0}, "eval_episodes > 0"),
+        ({"n_steps": 0}, "n_steps"),
+        ({"noise_dt": 0.0}, "noise_dt"),
     ],
 )
 def test_config_rejects_bad_values(overrides, message) -> None:
     with pytest.raises(ValueError, match=message):
         small_config(**overrides)
+
+
+@pytest.mark.parametrize("dt", [0.01, 1.0])
+def test_ou_noise_steps_by_noise_dt(dt: float) -> None:
+    # One OU step from 0 is sigma * sqrt(dt) * N(0, 1); the next adds the mean reversion.
+    config = small_config(noise="ou", noise_sigma=0.2, noise_theta=0.15, noise_dt=dt)
+    env = make_pendulum(1, 0)
+    exploration = _make_exploration(config, env, torch.device("cpu"))
+    env.close()
+    torch.manual_seed(0)
+    n = 20_000
+    td = TensorDict(
+        {"action": torch.zeros(n, 1), "is_init": torch.ones(n, 1, dtype=torch.bool)}, [n]
+    )
+    first = exploration(td)["action"].clone()
+    td.set("is_init", torch.zeros(n, 1, dtype=torch.bool)).set("action", torch.zeros(n, 1))
+    second = exploration(td)["action"]
+    assert first.std().item() == pytest.approx(0.2 * math.sqrt(dt), rel=0.03)
+    expected = first * (1 - 0.15 * dt)  # the mean reversion of the second step
+    assert (second - expected).std().item() == pytest.approx(0.2 * math.sqrt(dt), rel=0.03)
+
+
+def test_n_step_targets_enter_the_replay_buffer(tmp_path: Path, monkeypatch) -> None:
+    # The buffer holds r_t + gamma r_t+1 + gamma^2 r_t+2 and the observation 3 steps on for
+    # every step whose next 3 steps stay in one episode (Pendulum's episodes are 200 steps).
+    stored: list[TensorDictBase] = []
+    batches: list[TensorDictBase] = []
+    extend = TensorDictReplayBuffer.extend
+
+    def keep(self, data):
+        stored.append(data.clone())
+        return extend(self, data)
+
+    monkeypatch.setattr(TensorDictReplayBuffer, "extend", keep)
+    config = small_config(n_steps=3, gamma=0.9, num_envs=1, total_frames=60, warmup_frames=0)
+    train_ddpg(
+        make_pendulum,
+        config,
+        tmp_path,
+        progress=False,
+        on_batch=lambda b: batches.append(b.clone()),
+    )
+    steps = torch.cat([b.reshape(-1) for b in batches])  # one env: 60 consecutive steps
+    transitions = torch.cat(stored)
+    assert transitions.shape == (57,)  # the last 2 steps wait for the next batch
+    reward = steps["next", "reward"].reshape(-1)
+    expected = reward[:-2] + 0.9 * reward[1:-1] + 0.81 * reward[2:]
+    torch.testing.assert_close(transitions["next", "reward"].reshape(-1), expected[:57])
+    torch.testing.assert_close(
+        transitions["next", "observation"], steps["next", "observation"][2:59]
+    )
+    assert (transitions["steps_to_next_obs"] == 3).all()
+
+
+def test_n_steps_needs_one_batch_of_the_same_envs(tmp_path: Path) -> None:
+    backend = CollectorConfig(backend="multiprocess", num_workers=2, sync=False)
+    with pytest.raises(ValueError, match="n_steps=3 needs every batch from the same envs"):
+        train_ddpg(
+            make_pendulum, small_config(n_steps=3), tmp_path, progress=False, collector=backend
+        )
 
 
 def test_env_without_unit_action_range_is_refused(tmp_path: Path) -> None:

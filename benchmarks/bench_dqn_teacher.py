@@ -9,6 +9,12 @@ Figures (frames per second: agent steps at frame skip 4, summed over the envs; h
   collected step to its last update. Baseline: Stable-Baselines3's ``DQN`` on the same
   observation, env count and update ratio, ``learn``'s loop timed over the same span (by a
   callback, from its training start to its end). The issue's goal is a ratio >= 1.5.
+- ``frames_per_s_with_updates_async_collector``: the same training loop with
+  ``collector.backend=multiprocess collector.sync=false`` (torchrl's ``MultiAsyncCollector``, one
+  worker process): the worker steps the envs for the next batch while the trainer makes the
+  updates of the last one, so a batch is collected by the policy of one batch before (weights
+  are sent after every batch). SB3's DQN has no such mode; the baseline is the same SB3 run. Wall
+  clock only: ``--clock cpu`` would count the trainer process alone, and leaves this row out.
 - ``frames_per_s_whole_run``: the same runs timed whole, from building the env to the end
   (ours: the ``train_dqn`` call, final checkpoint included; SB3: the env, the model and
   ``learn``). A real run's hundreds of thousands of frames spread this setup thin.
@@ -58,6 +64,7 @@ from common import CLOCKS, emit, figure, note, profile, setup_threads  # noqa: E
 
 from hybrid_torchrl.algorithms.dqn import DQNConfig, train_dqn
 from hybrid_torchrl.algorithms.loop import CHECKPOINT_FILE
+from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.envs.atari.constants import DEFAULT_MAX_EPISODE_STEPS, FRAME_SIZE, GOPHER_ROM
 from hybrid_torchrl.envs.atari.frames import STATE_SIZE, gopher_state
 from hybrid_torchrl.experiments.config import load_config
@@ -66,6 +73,8 @@ from hybrid_torchrl.trainers.checkpoint import load_checkpoint
 
 BENCHMARK = "dqn_teacher"
 METRIC = "frames_per_s_with_updates"
+ASYNC_COLLECTOR = CollectorConfig(backend="multiprocess", num_workers=1, sync=False)
+"""The ``_async_collector`` row's collector: one worker process that collects ahead."""
 GOAL = 1.5
 FULL_BATCHES = 48
 """Collector batches per timed run (``dqn.frames_per_batch`` frames each)."""
@@ -498,9 +507,16 @@ def main(argv: list[str] | None = None) -> None:
         "sb3": partial(run_sb3, setup),
         "ours": partial(run_ours, setup),
     }
+    async_setup = dataclasses.replace(setup, collector=ASYNC_COLLECTOR)
+    if args.clock == "wall":
+        runs["ours_async"] = partial(run_ours, async_setup)
+    else:
+        note("ours_async left out: its CPU time is spread over two processes (wall clock only)")
     warm = setup.with_frames(warmup_frames)
     for run in (run_sb3, run_ours):
         run(warm)
+    if "ours_async" in runs:
+        run_ours(async_setup.with_frames(warmup_frames))
     if args.profile:
         profile("ours (train_dqn)", runs["ours"], top=25)
         profile("SB3 DQN", runs["sb3"], top=25)
@@ -522,8 +538,14 @@ def main(argv: list[str] | None = None) -> None:
             f"{loop['sb3'][-1]:.0f} (ratio {loop['ours'][-1] / loop['sb3'][-1]:.3f}); whole run "
             f"ours {whole['ours'][-1]:.0f}, SB3 {whole['sb3'][-1]:.0f} (ratio "
             f"{whole['ours'][-1] / whole['sb3'][-1]:.3f})"
+            + (
+                f"; training loop ours with the async collector {loop['ours_async'][-1]:.0f} "
+                f"(ratio {loop['ours_async'][-1] / loop['sb3'][-1]:.3f})"
+                if "ours_async" in runs
+                else ""
+            )
         )
-    if set(updates["ours"] + updates["sb3"]) != {setup.expected_updates}:
+    if {n for name in runs for n in updates[name]} != {setup.expected_updates}:
         raise RuntimeError(
             f"expected {setup.expected_updates} gradient updates per run, got {updates}"
         )
@@ -550,6 +572,19 @@ def main(argv: list[str] | None = None) -> None:
                 statistics.median(whole["sb3"]),
             ),
         ]
+        + (
+            [
+                figure(
+                    BENCHMARK,
+                    f"{METRIC}_async_collector",
+                    statistics.median(loop["ours_async"]),
+                    baseline,
+                    statistics.median(loop["sb3"]),
+                )
+            ]
+            if "ours_async" in runs
+            else []
+        )
     )
 
 

@@ -139,7 +139,11 @@ def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     with open(out / "bench.csv", newline="") as handle:
         rows = {row["metric"]: row for row in csv.DictReader(handle)}
-    assert set(rows) == {"frames_per_s_with_updates", "frames_per_s_whole_run"}
+    assert set(rows) == {
+        "frames_per_s_with_updates",
+        "frames_per_s_whole_run",
+        "frames_per_s_with_updates_async_collector",
+    }
     for row in rows.values():
         assert row["benchmark"] == "dqn_teacher"
         assert row["baseline"].startswith("stable-baselines3 ")
@@ -149,3 +153,4 @@ def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys):
     assert "torch threads: 1" in markdown
     assert "profile: gopher/cpu" in markdown and "stable-baselines3" in markdown
     assert "repeat 1: training loop ours" in markdown
+    assert "with the async collector" in markdown

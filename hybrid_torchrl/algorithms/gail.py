@@ -39,12 +39,13 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import GAE
 from torchrl.record.loggers import Logger
 
@@ -65,7 +66,12 @@ from hybrid_torchrl.modules import (
     make_gail_policy,
     make_gail_value,
 )
-from hybrid_torchrl.modules.sampler import check_tanh_normal_actor, tanh_normal_log_prob
+from hybrid_torchrl.modules.sampler import (
+    calls_directly,
+    check_tanh_normal_actor,
+    tanh_normal_log_prob,
+    tanh_normal_params,
+)
 from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss, TRPOLoss
 from hybrid_torchrl.objectives.common import check_alpha
 from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook, ScoreHook
@@ -731,10 +737,18 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
     only use here is ``log_prob``. That machinery is about a quarter of the Python calls of
     the loss's forward (some 300 of 1,150 a minibatch) on GAIL's small networks. The same
     operations on the actor's ``loc`` and ``scale`` give the same log-probabilities and
-    gradients bit for bit, so the objective, clipping, advantage normalisation and critic loss
-    stay torchrl's own. ``_get_cur_log_prob`` is the hook torchrl's PPO losses name for custom
-    log-probabilities. With an entropy bonus (which needs the distribution), target parameters
-    or ``functional=True`` it defers to torchrl.
+    gradients bit for bit. ``_get_cur_log_prob`` is the hook torchrl's PPO losses name for
+    custom log-probabilities.
+
+    For the same reason of per-minibatch Python on small networks, the actor's and critic's
+    networks are called on their inputs without their ``TensorDictModule`` plumbing
+    (:func:`~hybrid_torchrl.modules.sampler.tanh_normal_params`), and ``forward`` computes
+    ClipPPOLoss's objective, clipping, advantage normalisation and critic loss with torchrl's
+    operations and helpers but without the diagnostics nothing here reads (see ``forward``).
+    The losses, clip fraction and approximate KL are torchrl's bit for bit, and so are their
+    gradients (tests compare them with ClipPPOLoss's and train a seeded run both ways). With
+    an entropy bonus (which needs the distribution), target parameters, ``functional=True`` or
+    any option ``forward`` does not cover it defers to torchrl.
     """
 
     def __init__(self, actor_network: ProbabilisticActor, *args: Any, **kwargs: Any) -> None:
@@ -746,15 +760,82 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
     ) -> tuple[torch.Tensor, Any, bool]:
         if params is not None or self.functional or self.entropy_bonus:
             return super()._get_cur_log_prob(tensordict, params)
-        module = self.actor_network.module[0]
-        module(tensordict)
-        loc_key, scale_key = module.out_keys
+        loc, scale = tanh_normal_params(self.actor_network, tensordict)
         action = tensordict.get(self.tensor_keys.action)
         if action.requires_grad:
             raise RuntimeError(f"tensordict stored {self.tensor_keys.action} requires grad.")
-        log_prob = tanh_normal_log_prob(tensordict.get(loc_key), tensordict.get(scale_key), action)
+        log_prob = tanh_normal_log_prob(loc, scale, action)
         # No distribution: ClipPPOLoss reads it for the entropy bonus alone, which is off here.
         return log_prob, None, False
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # ClipPPOLoss.forward for the losses this trainer builds (a stored advantage, one
+        # log-probability per sample, no entropy bonus, target actor, importance-ratio cap,
+        # advantage scaling or value clipping): the same operations on the same tensors for
+        # the losses and for the clip fraction and kl_approx the trainer logs. torchrl's
+        # effective-sample-size and ratio diagnostics (ESS, max_ratio, mean_ratio), which
+        # nothing here reads, and its broadcasting checks and per-key reduction pass are left
+        # out. Any other configuration runs torchrl's own forward.
+        advantage = tensordict.get(self.tensor_keys.advantage, None)
+        if (
+            advantage is None
+            or type(advantage) is not torch.Tensor
+            or advantage.shape[:-1] != tensordict.batch_size
+            or advantage.shape[-1:] != (1,)
+            or self.functional
+            or self.entropy_bonus
+            or self.delay_actor
+            or self.max_importance_ratio is not None
+            or self.advantage_norm is not None
+            or self.clip_value
+            or not self._has_critic
+        ):
+            return super().forward(tensordict)
+        tensordict = tensordict.clone(False)
+        advantage = self._maybe_normalize_advantage(advantage, tensordict, update_norm=False)
+        log_weight, _, kl_approx, _ = self._log_weight(tensordict, adv_shape=advantage.shape[:-1])
+        if log_weight.shape != advantage.shape:
+            raise ValueError(
+                f"the log-weight has shape {tuple(log_weight.shape)}, the advantage "
+                f"{tuple(advantage.shape)}: one log-probability per sample is expected"
+            )
+        gain1 = log_weight.exp() * advantage
+        log_weight_clip = log_weight.clamp(*self._clip_bounds)
+        clip_fraction = (log_weight_clip != log_weight).to(log_weight.dtype).mean()
+        gain2 = log_weight_clip.exp() * advantage
+        gain = torch.stack([gain1, gain2], -1).min(dim=-1).values
+        loss_critic, _, _ = self.loss_critic(tensordict)
+        return TensorDict(
+            {
+                "loss_objective": self._reduce_loss(-gain, tensordict).squeeze(-1),
+                "clip_fraction": clip_fraction,
+                "kl_approx": kl_approx.detach().mean(),
+                "loss_critic": self._reduce_loss(loss_critic, tensordict).squeeze(-1),
+            }
+        )
+
+    def loss_critic(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, None, None]:
+        # ClipPPOLoss.loss_critic without value clipping, separate losses, the explained
+        # variance or functional parameters: the critic's network called on its inputs (see
+        # tanh_normal_params), then torchrl's distance loss times critic_coeff, as torchrl
+        # computes it. The state value is not written back into the minibatch, which nothing
+        # reads afterwards.
+        critic = self.critic_network
+        plain = not (
+            self.functional
+            or self.separate_losses
+            or self.clip_value
+            or self.log_explained_variance
+            or not self._has_critic
+        )
+        if not plain or not calls_directly(critic, 1):
+            return super().loss_critic(tensordict)
+        target_return = tensordict.get(self.tensor_keys.value_target)
+        state_value = critic.module(*[tensordict.get(key) for key in critic.in_keys])
+        target_return, state_value, _ = self._critic_loss_inputs(target_return, state_value, None)
+        loss_value = distance_loss(target_return, state_value, loss_function=self.loss_critic_type)
+        return self.critic_coeff * loss_value, None, None
 
 
 def _adam(params: Any, lr: float) -> torch.optim.Adam:

@@ -22,10 +22,16 @@ from tensordict.nn import (
     TensorDictModuleBase,
     interaction_type,
 )
-from torchrl.modules import TanhNormal
+from torchrl.modules import TanhNormal, ValueOperator
 from torchrl.modules.distributions.utils import safeatanh_noeps
 
-__all__ = ["TanhNormalSampler", "check_tanh_normal_actor", "tanh_normal_log_prob"]
+__all__ = [
+    "TanhNormalSampler",
+    "calls_directly",
+    "check_tanh_normal_actor",
+    "tanh_normal_log_prob",
+    "tanh_normal_params",
+]
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _LOG_2 = math.log(2.0)
@@ -95,6 +101,7 @@ class TanhNormalSampler(TensorDictModuleBase):
         self._default_interaction = dist.default_interaction_type
         self._action_key = dist.dist_sample_keys[0]
         self._log_prob_key = dist.log_prob_key
+        self._direct = calls_directly(params, 2)
         self.in_keys = list(actor.in_keys)
         self.out_keys = [*params.out_keys, self._action_key, self._log_prob_key]
 
@@ -104,8 +111,9 @@ class TanhNormalSampler(TensorDictModuleBase):
         with torch.no_grad():
             params = self.actor.module[0]
             loc_key, scale_key = params.out_keys
-            params(tensordict)
-            loc, scale = tensordict.get(loc_key), tensordict.get(scale_key)
+            loc, scale = _loc_scale(params, tensordict, self._direct)
+            tensordict.set(loc_key, loc)
+            tensordict.set(scale_key, scale)
             # torch.distributions.Normal broadcasts loc and scale, then rsample draws
             # empty(shape).normal_(): the same draws from the same generator state.
             loc, scale = torch.broadcast_tensors(loc, scale)
@@ -113,6 +121,8 @@ class TanhNormalSampler(TensorDictModuleBase):
             preimage = loc + eps * scale
             limit = 1.0 - torch.finfo(preimage.dtype).resolution
             action = preimage.tanh().clamp(-limit, limit)
+            # Per step, not once per batch: over a batch torch vectorises softplus and log,
+            # whose rounding differs from the scalar path of a single step's six values.
             log_prob = _normal_log_density(preimage, loc, scale) - _tanh_log_jacobian(preimage)
             tensordict.set(self._action_key, action)
             tensordict.set(self._log_prob_key, log_prob)
@@ -194,11 +204,66 @@ def tanh_normal_log_prob(
     """
     # TransformedDistribution.log_prob: the inverse transform (torchrl's safe atanh), minus its
     # log-Jacobian summed over the event dimension, plus the base distribution's log-density.
-    preimage = safeatanh_noeps(action)
+    if action.requires_grad:
+        preimage = safeatanh_noeps(action)
+    else:
+        # safeatanh_noeps's forward; its autograd.Function (argument binding through
+        # inspect.signature at every call) only matters when a gradient reaches the action.
+        limit = 1.0 - torch.finfo(action.dtype).resolution
+        preimage = action.clamp(-limit, limit).atanh()
     jacobian = _tanh_log_jacobian(preimage)
     # Normal broadcasts its parameters; Independent sums its log-density over the event dim.
     loc, scale = torch.broadcast_tensors(loc, scale)
     return (0.0 - jacobian) + _normal_log_density(preimage, loc, scale)
+
+
+def tanh_normal_params(
+    actor: ProbabilisticTensorDictSequential, tensordict: TensorDictBase
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``loc`` and ``scale`` a tanh-Gaussian actor (as :func:`check_tanh_normal_actor`
+    accepts) gives for the inputs in ``tensordict``, which it leaves as it is.
+
+    A plain ``TensorDictModule`` parameter module's network is called on its inputs directly:
+    the same call on the same tensors as the module's own forward, without its key plumbing
+    (checks, the input and output loops, writing the outputs), which on GAIL's small networks
+    costs about half as much again as the network. Any other parameter module is called as it
+    is.
+    """
+    params = actor.module[0]
+    return _loc_scale(params, tensordict, calls_directly(params, 2))
+
+
+def calls_directly(module: TensorDictModule, outputs: int) -> bool:
+    """Whether ``module``'s forward is exactly "read the in_keys, call the network, write its
+    ``outputs`` outputs at the out_keys" (a plain ``TensorDictModule`` or torchrl
+    ``ValueOperator``, without hooks, keyword inputs, a method or a new output tensordict), so
+    that calling ``module.module`` on the inputs gives what the module writes."""
+    return (
+        type(module) in (TensorDictModule, ValueOperator)
+        and module._kwargs is None
+        and module.method is None
+        and module.inplace is True
+        and list(module.out_keys_source) == list(module.out_keys)
+        and len(module.out_keys) == outputs
+        and not module._forward_hooks
+        and not module._forward_pre_hooks
+        and isinstance(module.module, torch.nn.Module)
+    )
+
+
+def _loc_scale(
+    params: TensorDictModule, tensordict: TensorDictBase, direct: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    if direct:
+        out = params.module(*[tensordict.get(key) for key in params.in_keys])
+        if type(out) is tuple and len(out) == 2:
+            return out
+        raise ValueError(
+            f"the actor's parameter network returned {type(out).__name__}, not (loc, scale)"
+        )
+    params(tensordict)
+    loc_key, scale_key = params.out_keys
+    return tensordict.get(loc_key), tensordict.get(scale_key)
 
 
 def _normal_log_density(x: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

@@ -611,17 +611,29 @@ class _TorchrlLogProbPPOLoss(ClipPPOLoss):
     """ClipPPOLoss as torchrl ships it, with the trainer's constructor signature."""
 
 
+def _the_actor_itself(actor):
+    """The collection policy as torchrl runs it: the ProbabilisticActor and its TanhNormal."""
+    return actor
+
+
 @pytest.mark.parametrize(
     ("name", "default"),
-    [("_adam", _single_tensor_adam), ("_TanhNormalClipPPOLoss", _TorchrlLogProbPPOLoss)],
-    ids=["single-tensor-adam", "torchrl-log-prob"],
+    [
+        ("_adam", _single_tensor_adam),
+        ("_TanhNormalClipPPOLoss", _TorchrlLogProbPPOLoss),
+        ("TanhNormalSampler", _the_actor_itself),
+    ],
+    ids=["single-tensor-adam", "torchrl-ppo-loss", "torchrl-actor"],
 )
 def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
     experts, tmp_path: Path, monkeypatch, name: str, default
 ) -> None:
-    # The optimisers take torch's foreach path and the PPO loss scores the actions without
-    # building the TanhNormal; a seeded run must end with exactly the weights of torch's
-    # single-tensor Adam and of ClipPPOLoss's own log-probabilities.
+    # The optimisers take torch's foreach path; the PPO loss scores the actions without
+    # building the TanhNormal, calls the networks without their TensorDictModule plumbing and
+    # runs ClipPPOLoss's forward without its unread diagnostics; the collector draws actions
+    # without building the TanhNormal, through the actor's network called directly. A seeded
+    # run must end with exactly the weights of torch's single-tensor Adam, of ClipPPOLoss as
+    # torchrl ships it and of the ProbabilisticActor itself.
     kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
     fast = train_gail(make_pendulum, small_config(), tmp_path / "fast", alpha=0.5, **kwargs)
     made = []
@@ -632,7 +644,8 @@ def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
 
     monkeypatch.setattr(gail_module, name, counted)
     slow = train_gail(make_pendulum, small_config(), tmp_path / "default", alpha=0.5, **kwargs)
-    assert len(made) == (2 if name == "_adam" else 1)  # policy and discriminator; the loss
+    # policy and discriminator; the loss; the collection policy
+    assert len(made) == (2 if name == "_adam" else 1)
     for key, value in fast.state_dict().items():
         assert torch.equal(value, slow.state_dict()[key]), key
     fast_state = load_checkpoint(tmp_path / "fast" / "checkpoint.pt")
@@ -654,3 +667,51 @@ def _equal_states(first, second) -> bool:
     if isinstance(first, list | tuple):
         return len(first) == len(second) and all(map(_equal_states, first, second))
     return first == second
+
+
+def _ppo_minibatch(env: EnvBase, actor, value) -> TensorDictBase:
+    torch.manual_seed(5)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    td = TensorDict({"observation": torch.randn(32, obs_dim)}, [32])
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+        value(td)  # the collection's state values, which value clipping reads
+    td["action_log_prob"] = td["action_log_prob"] + 0.3 * torch.randn(32)  # ratios off 1
+    td["advantage"] = torch.randn(32, 1)
+    td["value_target"] = torch.randn(32, 1)
+    return td
+
+
+@pytest.mark.parametrize("clip_value", [None, 0.5], ids=["own-forward", "torchrl-forward"])
+def test_the_ppo_loss_computes_torchrls_losses_bit_for_bit(clip_value) -> None:
+    from hybrid_torchrl.modules import make_gail_policy, make_gail_value
+
+    env = make_pendulum(1, 0)
+    torch.manual_seed(0)
+    actor, value = make_gail_policy(env, [16]), make_gail_value(env, [16])
+    kwargs = dict(
+        clip_epsilon=0.2,
+        critic_coeff=1.0,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+        functional=False,
+        entropy_bonus=False,
+        clip_value=clip_value,
+    )
+    ours = gail_module._TanhNormalClipPPOLoss(actor, value, **kwargs)
+    theirs = ClipPPOLoss(actor, value, **kwargs)
+    td = _ppo_minibatch(env, actor, value)
+
+    def run(loss):
+        loss.zero_grad()
+        out = loss(td.clone())
+        sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
+        return out, [p.grad.clone() for p in loss.parameters()]
+
+    (fast, fast_grads), (slow, slow_grads) = run(ours), run(theirs)
+    assert float(slow["clip_fraction"]) > 0  # the clipping is exercised
+    for key in ("loss_objective", "loss_critic", "clip_fraction", "kl_approx"):
+        assert torch.equal(fast[key], slow[key]), key
+    assert all(torch.equal(a, b) for a, b in zip(fast_grads, slow_grads, strict=True))
+    # torchrl's unread ratio diagnostics: only where torchrl's own forward ran
+    assert ("ESS" in fast.keys()) == (clip_value is not None)

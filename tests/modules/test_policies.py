@@ -18,7 +18,11 @@ from hybrid_torchrl.modules import (
     sampling_policy,
     student_policy,
 )
-from hybrid_torchrl.modules.sampler import tanh_normal_log_prob
+from hybrid_torchrl.modules.sampler import (
+    calls_directly,
+    tanh_normal_log_prob,
+    tanh_normal_params,
+)
 from tests.modules.test_builders import continuous_env
 
 PROBABILITIES = torch.tensor([0.6, 0.3, 0.1, 0.0])
@@ -210,3 +214,39 @@ def test_tanh_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch
     assert fast.shape == slow.shape == torch.Size(batch)
     assert torch.equal(fast, slow)
     assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
+
+
+def test_tanh_normal_params_are_the_parameter_modules_outputs_bit_for_bit():
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=0.5)
+    params = actor.module[0]
+    assert calls_directly(params, 2)
+    td = TensorDict({"observation": torch.randn(7, 3)}, [7])
+    loc, scale = tanh_normal_params(actor, td)
+    assert "loc" not in td.keys()  # the input is left as it is
+    slow = params(td.clone())
+    assert torch.equal(loc, slow["loc"]) and torch.equal(scale, slow["scale"])
+    # gradients flow to the actor's parameters as through the module
+    (loc.sum() + scale.sum()).backward()
+    fast_grads = [p.grad.clone() for p in actor.parameters()]
+    actor.zero_grad()
+    (slow["loc"].sum() + slow["scale"].sum()).backward()
+    assert all(torch.equal(a, p.grad) for a, p in zip(fast_grads, actor.parameters(), strict=True))
+
+
+def test_a_parameter_module_with_a_hook_is_called_as_it_is():
+    env = continuous_env()
+    actor = make_gail_policy(env, [8])
+    params = actor.module[0]
+    seen = []
+    params.register_forward_hook(lambda module, args, out: seen.append(1))
+    assert not calls_directly(params, 2)
+    assert not calls_directly(params, 1)  # two outputs, not one
+    td = TensorDict({"observation": torch.randn(4, 3)}, [4])
+    loc, _ = tanh_normal_params(actor, td)
+    assert seen == [1]
+    torch.testing.assert_close(loc, td["loc"])
+    with set_exploration_type(ExplorationType.RANDOM):
+        TanhNormalSampler(actor)(td.clone())
+    assert seen == [1, 1]

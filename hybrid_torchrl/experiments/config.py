@@ -241,6 +241,12 @@ class TorcsEnvConfig:
     """Mean metres between consecutive parked cars."""
     obstacle_jitter: float = 0.5
     """How far each episode's gaps may stray from their mean, in ``[0, 1)``."""
+    teacher_start_spread: float = 0.0
+    """Metres: the DDPG teacher's training races (not its validation races, the recordings or
+    the evaluation) start further back along the track by a distance drawn per episode in
+    ``[0, teacher_start_spread]``, the parked cars moving with the car
+    (:class:`~hybrid_torchrl.envs.torcs.TorcsEnv`'s ``start_spread``); 0: every race starts at
+    the same place."""
     max_episode_seconds: float = 60.0
     """Simulated seconds per episode while recording and training (the paper's 60 s)."""
     action_repeat: int = 1
@@ -257,6 +263,10 @@ class TorcsEnvConfig:
             raise ValueError(f"env.obstacles must be an int in [0, 9], got {self.obstacles!r}")
         if not 0.0 <= self.obstacle_jitter < 1.0:
             raise ValueError(f"env.obstacle_jitter must be in [0, 1), got {self.obstacle_jitter!r}")
+        if not self.teacher_start_spread >= 0.0:
+            raise ValueError(
+                f"env.teacher_start_spread must be >= 0 m, got {self.teacher_start_spread!r}"
+            )
         if not self.max_episode_seconds > 0:
             raise ValueError(f"env.max_episode_seconds must be > 0, got {self.max_episode_seconds}")
         if self.action_repeat < 1:

@@ -378,6 +378,13 @@ def _torcs() -> tuple[PaperSetting, ...]:
             source_value=0.5,
         ),
         PaperSetting(
+            "env.teacher_start_spread",
+            "Where the DDPG teacher's training races start",
+            NOT_STATED,
+            source="at the one place every race starts (the parked cars ahead of it)",
+            source_value=0.0,
+        ),
+        PaperSetting(
             "env.max_episode_seconds", "Demonstration episode length (section IV-C)", 60.0
         ),
         PaperSetting("data.human_episodes", "Human episodes (section IV-C)", 220),

@@ -185,6 +185,26 @@ def test_obstacles_are_parked_ahead_and_hit(installation):
         env.close()
 
 
+def test_start_spread_starts_each_race_further_back_with_its_cars(installation):
+    env = TorcsEnv(obstacles=3, start_spread=300.0, max_episode_seconds=1.0, seed=5)
+    try:
+        length = None
+        for _ in range(3):
+            obs, _ = env.reset()
+            grid = env.obstacle_grid
+            behind = grid.distances(4)[-1]  # metres from the car back to the start line
+            if length is None:
+                length = env.raw["distFromStart"] + behind  # the track's length
+            # TORCS put the car where the moved grid says, and its parked cars ahead of it.
+            assert env.raw["distFromStart"] == pytest.approx(length - behind, abs=1.5)
+            nearest = min(behind - d for d in grid.distances(4)[:-1])
+            opponents = obs[FEATURE_SLICES["opponents"]] * 200.0
+            assert opponents.min() == pytest.approx(nearest, rel=0.1)
+        assert behind > env.spec_race.driven_car_distance
+    finally:
+        env.close()
+
+
 def _passes_every_car(env: TorcsEnv, proxy: TorcsHumanProxy) -> tuple[bool, dict]:
     """One episode of ``proxy`` until it is 10 m past the farthest parked car (or ends);
     whether it got there without touching one."""

@@ -284,6 +284,31 @@ def test_obstacle_placement_is_reproducible_per_seed_and_differs_across_seeds(fa
     assert fixed[0].sides(3) == [fixed[0].pole, other_side[fixed[0].pole], fixed[0].pole]
 
 
+def test_start_spread_moves_each_race_s_whole_grid_back(fake_torcs):
+    fixed = RaceSpec(track="plain", obstacles=3, seed=3, races=50)
+    spread = RaceSpec(track="plain", obstacles=3, seed=3, races=50, start_spread=400.0)
+    shifts = []
+    for k in range(50):
+        base, moved = obstacle_grid(fixed, k), obstacle_grid(spread, k)
+        # The same placement around the car (side, gaps), the whole grid further back.
+        assert (moved.pole, moved.column_distance, moved.column_offset) == (
+            base.pole,
+            base.column_distance,
+            base.column_offset,
+        )
+        shifts.append(moved.to_start - base.to_start)
+        assert moved.distances(4)[-1] == pytest.approx(385.0 + shifts[-1], abs=2e-3)
+    assert min(shifts) >= 0.0 and max(shifts) <= 400.0
+    assert max(shifts) - min(shifts) > 300.0  # spread over the range, not one offset
+    assert len({round(x, 3) for x in shifts}) == 50
+    # The race file parks each race by the moved grid; the same spec writes the same file.
+    text = race_xml(fake_torcs, spread)
+    assert [float(g[2]) for g in _grids(text)] == [
+        obstacle_grid(spread, k).to_start for k in range(50)
+    ]
+    assert text == race_xml(fake_torcs, replace(spread))
+
+
 def test_robot_xml_sets_cars(fake_torcs):
     text = robot_xml(fake_torcs, "car1-trb1", "car2")
     cars = re.findall(r'<attstr name="car name" val="([^"]+)"/>', text)
@@ -305,6 +330,8 @@ def test_robot_xml_sets_cars(fake_torcs):
         ("obstacles", 7, None),  # 25 + 7 * 80 * 1.5 m fits
         ("obstacle_spacing", 200.0, None),  # no obstacles: spacing unused
         ("start_distance", 901.0, "the grid would reach 901 m"),
+        ("start_spread", -1.0, "start_spread must be >= 0 m"),
+        ("start_spread", 10.0, "start_spread needs obstacles"),
     ],
 )
 def test_race_spec_rejects_bad_values(fake_torcs, field, value, match):
@@ -320,6 +347,8 @@ def test_race_spec_rejects_bad_values(fake_torcs, field, value, match):
         )
     with pytest.raises(ValueError, match="the grid would reach 1105 m"):
         RaceSpec(track="plain", obstacles=9).validate(fake_torcs)
+    with pytest.raises(ValueError, match="the grid would reach 901 m"):
+        RaceSpec(track="plain", obstacles=3, start_spread=516.0).validate(fake_torcs)
 
 
 def test_obstacles_refused_where_the_track_fixes_the_grid(fake_torcs):

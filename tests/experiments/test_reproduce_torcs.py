@@ -23,7 +23,9 @@ from hybrid_torchrl.envs.torcs import ENV_ID, FEATURE_SLICES
 from hybrid_torchrl.evaluation.driving import COLUMNS
 from hybrid_torchrl.evaluation.human_likeness import LIKENESS_COLUMNS
 from hybrid_torchrl.evaluation.metrics import distribution_distance
+from hybrid_torchrl.experiments.config import load_config
 from hybrid_torchrl.experiments.layout import RunLayout
+from hybrid_torchrl.experiments.tasks.torcs import torcs_task
 from tests.evaluation.test_driving import torcs_episode
 
 CLI = [sys.executable, "-m", "hybrid_torchrl.cli"]
@@ -265,3 +267,14 @@ def test_human_option_refuses_data_that_is_not_a_person_s(tmp_path, capsys):
     )
     assert code == 2
     assert "started with 'human_proxy' demonstrations" in capsys.readouterr().err
+
+
+def test_only_the_teacher_s_training_races_start_elsewhere():
+    config = load_config("torcs", "smoke", ["env.teacher_start_spread=250"])
+    task = torcs_task(config)
+    assert task.make_teacher_env.keywords["options"]["start_spread"] == 250.0
+    # Validation (the eval env), recording and evaluation races start at one place.
+    for factory in (task.make_env, task.eval_env):
+        assert "start_spread" not in factory.keywords["options"]
+    with pytest.raises(ValueError, match="teacher_start_spread must be >= 0"):
+        load_config("torcs", "smoke", ["env.teacher_start_spread=-1"])

@@ -155,6 +155,10 @@ class TorcsEnv(gym.Env):
         obstacle_spacing: mean metres between consecutive parked cars.
         obstacle_jitter: in ``[0, 1)``: how far each episode's gaps may stray from their mean
             (:func:`~hybrid_torchrl.envs.torcs.race.obstacle_grid`).
+        start_spread: metres (needs obstacles): each episode's whole grid, the car and its
+            parked cars, starts further back along the track by a distance drawn in
+            ``[0, start_spread]`` from the same ``(seed, episode)``; 0: every episode starts at
+            the same place.
         seed: seed of the obstacle placements (``reset(seed=...)`` sets it anew): episode ``k``
             after seeding parks its cars by ``obstacle_grid`` of ``(seed, k)``, whether or not
             TORCS was restarted in between.
@@ -193,6 +197,7 @@ class TorcsEnv(gym.Env):
         obstacles: int = 0,
         obstacle_spacing: float = 80.0,
         obstacle_jitter: float = 0.5,
+        start_spread: float = 0.0,
         seed: int = 0,
         max_episode_seconds: float = 60.0,
         action_repeat: int = 1,
@@ -241,6 +246,7 @@ class TorcsEnv(gym.Env):
             obstacles=obstacles,
             obstacle_spacing=obstacle_spacing,
             obstacle_jitter=obstacle_jitter,
+            start_spread=start_spread,
             races=races_per_process,
             seed=seed,
         )

@@ -12,7 +12,8 @@ of its own (TORCS reads the grid from the section of the race it starts), drawn 
 :func:`obstacle_grid` from ``(seed, episode)``: which side the first car stands on and the gaps
 between the cars, so that envs seeded apart (recording, validation, evaluation) meet different
 placements, the same ones for every agent, and a TORCS process runs many placements without a
-restart. The driven car starts at the same place of the track in every race.
+restart. The driven car starts at the same place of the track in every race, unless
+``start_spread`` moves each race's whole grid back along the track by a distance of its own.
 """
 
 from __future__ import annotations
@@ -62,6 +63,12 @@ class RaceSpec:
         laps: race length; large so that a race only ends when the client ends it.
         races: races (episodes) per TORCS process before it is started anew.
         start_distance: the least metres from the start line to the first car of the grid.
+        start_spread: metres: each race moves its whole grid (parked cars and driven car
+            together, their gaps unchanged) further back from the start line by a distance
+            drawn uniformly in ``[0, start_spread]`` from ``(seed, episode)``, so that the
+            races start, and meet their parked cars, on different stretches of the track
+            (needs obstacles: without them every race of a file is the same); 0: every race
+            starts at the same place.
         seed: seed of the obstacle placements.
         first_episode: the episode (counted from the seed) that the file's first race is;
             race ``k`` (from 0) is episode ``first_episode + k``.
@@ -76,6 +83,7 @@ class RaceSpec:
     laps: int = 1000
     races: int = 500
     start_distance: float = 25.0
+    start_spread: float = 0.0
     seed: int = 0
     first_episode: int = 0
 
@@ -116,11 +124,15 @@ class RaceSpec:
             raise ValueError(f"races must be an int >= 1, got {self.races!r}")
         if not self.start_distance >= 0.0:
             raise ValueError(f"start_distance must be >= 0 m, got {self.start_distance!r}")
-        grid = self.driven_car_distance
+        if not self.start_spread >= 0.0:
+            raise ValueError(f"start_spread must be >= 0 m, got {self.start_spread!r}")
+        if self.start_spread and not self.obstacles:
+            raise ValueError("start_spread needs obstacles (without them every race is the same)")
+        grid = self.driven_car_distance + self.start_spread
         if grid > MAX_GRID_LENGTH:
             raise ValueError(
                 f"the grid would reach {grid:.0f} m behind the start line (start_distance + "
-                "obstacles * obstacle_spacing * (1 + obstacle_jitter)); at most "
+                "obstacles * obstacle_spacing * (1 + obstacle_jitter) + start_spread); at most "
                 f"{MAX_GRID_LENGTH:.0f} m fits every track"
             )
         if self.obstacles and _track_fixes_grid(installation.track_xml(self.track)):
@@ -132,7 +144,8 @@ class RaceSpec:
 
     @property
     def driven_car_distance(self) -> float:
-        """Metres from the driven car's starting place back to the start line (every race)."""
+        """Metres from the driven car's starting place back to the start line (every race; with
+        ``start_spread``, the nearest of the races' starting places)."""
         return self.start_distance + self.obstacles * self.obstacle_spacing * (
             1.0 + self.obstacle_jitter
         )
@@ -181,7 +194,9 @@ def obstacle_grid(spec: RaceSpec, episode: int) -> ObstacleGrid:
     stand at least :data:`MIN_OBSTACLE_GAP_SHARE` ``* obstacle_spacing`` apart and the driven
     car is the last. The grid then moves so that the driven car starts
     :attr:`RaceSpec.driven_car_distance` behind the start line in every race: the parked cars'
-    places on the track and around the car change, the car's own start does not.
+    places on the track and around the car change, the car's own start does not. With
+    ``spec.start_spread`` the whole grid then moves back by a distance in ``[0, start_spread]``
+    from a generator of its own, so the grids of a spec without spread stay as they are.
     """
     if spec.obstacles == 0:
         return ObstacleGrid("right", 1, spec.start_distance, spec.obstacle_spacing, 0.0)
@@ -203,6 +218,10 @@ def obstacle_grid(spec: RaceSpec, episode: int) -> ObstacleGrid:
         grid = ObstacleGrid(pole, 2, 0.0, column, offset)
         places = grid.distances(n + 1)
     to_start = spec.driven_car_distance - places[-1]
+    if spec.start_spread:
+        to_start += float(np.random.default_rng([spec.seed, episode, 1]).uniform(0.0, 1.0)) * (
+            spec.start_spread
+        )
     return ObstacleGrid(pole, 2, round(to_start, 3), column, offset)
 
 

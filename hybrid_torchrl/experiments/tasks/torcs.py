@@ -72,6 +72,7 @@ def torcs_task(config: Any) -> Task:
         obstacles=env.obstacles,
         obstacle_spacing=env.obstacle_spacing,
         obstacle_jitter=env.obstacle_jitter,
+        start_spread=env.teacher_start_spread,
     ).validate(require_torcs())
     known = {f.name for f in fields(HUMAN_PROXY_PARAMS)}
     unknown = sorted(set(config.human_proxy) - known)
@@ -98,6 +99,12 @@ def torcs_task(config: Any) -> Task:
         make_env=partial(_make_env, seconds=env.max_episode_seconds, options=options),
         make_eval_env=partial(
             _make_env, seconds=config.evaluation.max_episode_seconds, options=options
+        ),
+        # Only the teacher's training races start elsewhere; its validation races are eval ones.
+        make_teacher_env=partial(
+            _make_env,
+            seconds=env.max_episode_seconds,
+            options={**options, "start_spread": env.teacher_start_spread},
         ),
         make_human_proxy=partial(_proxy, proxy_params),
         judge_features=ObservationFeatures(FEATURE_SLICES, JUDGE_FEATURES),

@@ -38,6 +38,11 @@ from hybrid_torchrl.envs.torcs import (  # noqa: E402
     require_torcs,
 )
 
+# One pytest-xdist worker runs this module's tests, so that at most one of their Xvfb servers is
+# up at a time: in one suite run on two workers the play command could not open its input window
+# on a live-looking Xvfb (SDL: "x11 not available"; the module alone on two workers passes).
+pytestmark = pytest.mark.xdist_group("x_display")
+
 
 @pytest.fixture(scope="module")
 def installation():

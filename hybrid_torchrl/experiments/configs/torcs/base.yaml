@@ -53,7 +53,7 @@ ddpg:                   # Table III (see DDPGConfig for how "tau 10" and "epochs
   noise_sigma: 0.2
   noise_sigma_end: null
   noise_dt: 0.01        # Baselines' OU time step
-  n_steps: 1            # one-step TD targets, as Algorithm 1 and Baselines
+  n_steps: 1            # one-step TD targets, as Algorithm 2 (DDPG) and Baselines
   actor_hidden: [64, 64]
   critic_hidden: [64, 64]
   eval_every: 0         # frames between greedy validation episodes; the best actor is the teacher (0: the last)

@@ -7,6 +7,7 @@ runs the loop around it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,13 @@ class DQNConfig:
     """Clip the rewards the learner sees to ``[-reward_clip, reward_clip]`` (0: off). DeepMind's
     Atari DQN, which Table I follows, clips to 1: Gopher's raw 20- and 100-point rewards make
     squared TD errors swing by orders of magnitude. Datasets and scores keep the real rewards."""
+    reward_scale: float = 1.0
+    """Multiply the rewards the learner sees by this (1: off), the other way to bring a game's
+    rewards to the learner's scale: ``1 / 20`` makes Gopher's smallest reward (a filled hole,
+    20 points) 1 and keeps the game's ratios (a bonked gopher, 100 points, is 5), where
+    ``reward_clip`` makes both 1. Q-values are then the game's score in units of its smallest
+    reward. Not with ``reward_clip``: set one of the two. Datasets and scores keep the real
+    rewards."""
     max_grad_norm: float = 10.0
     """Clip the gradient's norm to this before each step (0: off). The paper states none;
     Stable-Baselines3's DQN clips at 10, which keeps early TD errors from wrecking the net."""
@@ -132,6 +140,16 @@ class DQNConfig:
             raise ValueError(f"dqn.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
         if self.reward_clip < 0:
             raise ValueError(f"dqn.reward_clip must be >= 0 (0: off), got {self.reward_clip}")
+        if not math.isfinite(self.reward_scale) or self.reward_scale <= 0:
+            raise ValueError(
+                f"dqn.reward_scale must be a finite number > 0 (1: off), got {self.reward_scale}"
+            )
+        if self.reward_clip and self.reward_scale != 1:
+            raise ValueError(
+                f"dqn.reward_scale={self.reward_scale} and dqn.reward_clip={self.reward_clip} "
+                "both set the scale of the learner's rewards: set one (dqn.reward_clip=0 to "
+                "scale, dqn.reward_scale=1 to clip)"
+            )
         if self.max_grad_norm < 0:
             raise ValueError(f"dqn.max_grad_norm must be >= 0 (0: off), got {self.max_grad_norm}")
         if self.eval_every < 0 or self.eval_episodes <= 0:
@@ -161,14 +179,15 @@ class ReplayMemory:
 
     :meth:`extend` takes a collected batch ``[num_envs, T]`` (the same games batch after batch)
     and keeps the keys the loss reads; clips each step's reward to ``±config.reward_clip``
-    (DeepMind's DQN clips every reward, before any n-step sum); with ``config.n_steps > 1``
+    (DeepMind's DQN clips every reward, before any n-step sum) or multiplies it by
+    ``config.reward_scale``; with ``config.n_steps > 1``
     turns the steps into n-step transitions with torchrl's ``MultiStepTransform``, which holds
     the last ``n_steps`` steps of every game until the next batch completes them; and stores
     them in :func:`make_replay_buffer`'s buffer. Scores and datasets never pass through here:
     they keep the real rewards.
 
     Args:
-        config: the DQN config (buffer, clipping and n-step settings).
+        config: the DQN config (buffer, reward clipping or scaling and n-step settings).
         keys: the keys the loss reads, ``("next", ...)`` ones included.
         device: where the buffer's storage lives.
     """
@@ -178,6 +197,7 @@ class ReplayMemory:
     ) -> None:
         self.keys = keys
         self.reward_clip = config.reward_clip
+        self.reward_scale = config.reward_scale
         self.buffer = make_replay_buffer(config, device)
         self.multi_step = (
             MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
@@ -195,6 +215,9 @@ class ReplayMemory:
         if self.reward_clip:
             reward = transitions.get(("next", "reward"))
             transitions.set(("next", "reward"), reward.clamp(-self.reward_clip, self.reward_clip))
+        if self.reward_scale != 1:
+            reward = transitions.get(("next", "reward"))
+            transitions.set(("next", "reward"), reward * self.reward_scale)
         if self.multi_step is not None:
             transitions = self.multi_step.inv(transitions)
             if transitions is None:  # the first batch is shorter than n_steps

@@ -173,6 +173,16 @@ def _discrete(game: str) -> tuple[PaperSetting, ...]:
             source_value=per_game(0.0, 1.0),
         ),
         PaperSetting(
+            "dqn.reward_scale",
+            "DQN reward scaling",
+            NOT_STATED,
+            source=per_game(
+                "none: the Apple game's rewards are 0 or 1",
+                "none: the rewards are clipped instead (`dqn.reward_clip`)",
+            ),
+            source_value=1.0,
+        ),
+        PaperSetting(
             "dqn.max_grad_norm",
             "DQN gradient-norm clipping",
             NOT_STATED,

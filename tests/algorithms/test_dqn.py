@@ -63,6 +63,28 @@ def test_without_reward_clip_the_learner_sees_the_real_rewards():
     assert set(memory.sample()["next", "reward"].reshape(-1).tolist()) <= {100.0, 20.0}
 
 
+def test_reward_scale_scales_what_the_learner_samples_and_leaves_the_batch_real():
+    memory = _memory(reward_scale=0.05)
+    real = torch.tensor([100.0, 20.0, 0.0, -5.0, 0.5])
+    batch = _batch([real.tolist()])
+    memory.extend(batch)
+    sample = memory.sample()
+    # 100 and 20 become 5 and 1: the game's ratio between them is kept, as clipping does not.
+    expected = torch.tensor([5.0, 1.0, 0.0, -0.25, 0.025])[sample["observation"].long()]
+    torch.testing.assert_close(sample["next", "reward"].reshape(-1), expected)
+    torch.testing.assert_close(batch["next", "reward"].reshape(-1), real)
+
+
+def test_n_step_targets_sum_scaled_rewards():
+    memory = _memory(n_steps=3, gamma=0.5, reward_scale=0.05)
+    memory.extend(_batch([[20.0, 100.0, 0.0, 20.0, 0.0, 0.0]]))
+    stored = memory.buffer.storage[: len(memory)]
+    steps = stored["observation"].tolist()
+    by_step = dict(zip(steps, stored["next", "reward"].reshape(-1).tolist(), strict=True))
+    # Step 0: 1 + 0.5 * 5 + 0.25 * 0; step 1: 5 + 0 + 0.25 * 1; step 2: 0 + 0.5 * 1 + 0.
+    assert by_step == pytest.approx({0.0: 3.5, 1.0: 5.25, 2.0: 0.5})
+
+
 def test_n_step_targets_sum_clipped_rewards_and_carry_games_over_batches():
     memory = _memory(n_steps=3, gamma=0.5, reward_clip=1.0)
     # Game 0 ends at step 2; game 1 runs on. The first batch keeps its last 3 steps back.
@@ -111,6 +133,31 @@ def test_bad_replay_options_are_refused_naming_the_key(kwargs, message):
 def test_bad_reward_clip_is_refused_naming_the_key():
     with pytest.raises(ValueError, match="dqn.reward_clip must be >= 0"):
         DQNConfig(reward_clip=-1.0)
+
+
+@pytest.mark.parametrize("scale", [0.0, -0.05, float("inf"), float("nan")])
+def test_bad_reward_scale_is_refused_naming_the_value(scale):
+    with pytest.raises(ValueError, match=rf"dqn.reward_scale must be a finite number > 0.*{scale}"):
+        DQNConfig(reward_scale=scale)
+
+
+def test_reward_scale_and_reward_clip_together_are_refused_naming_both():
+    with pytest.raises(ValueError, match=r"dqn.reward_scale=0.05 and dqn.reward_clip=1.0"):
+        DQNConfig(reward_scale=0.05, reward_clip=1.0)
+    # Either alone is fine; 1 is no scaling.
+    DQNConfig(reward_scale=0.05)
+    DQNConfig(reward_scale=1.0, reward_clip=1.0)
+
+
+def test_a_profile_refuses_reward_scale_with_reward_clip_when_it_loads():
+    from hybrid_torchrl.experiments.config import load_config
+
+    with pytest.raises(ValueError, match=r"dqn.reward_scale=0.5 and dqn.reward_clip=1.0"):
+        load_config("gopher", "paper", ["dqn.reward_scale=0.5"])
+    with pytest.raises(ValueError, match=r"dqn.reward_scale must be a finite number > 0.*-1"):
+        load_config("gopher", "paper", ["dqn.reward_clip=0", "dqn.reward_scale=-1"])
+    config = load_config("gopher", "paper", ["dqn.reward_clip=0", "dqn.reward_scale=0.05"])
+    assert (config.dqn.reward_clip, config.dqn.reward_scale) == (0.0, 0.05)
 
 
 @pytest.mark.parametrize(

@@ -105,6 +105,7 @@ class GameReport:
             + (f", {dqn.n_steps}-step targets" if dqn.n_steps > 1 else "")
             + f", one update per {dqn.update_every} frames"
             + (f", rewards clipped to ±{dqn.reward_clip:g}" if dqn.reward_clip else "")
+            + (f", rewards scaled by {dqn.reward_scale:g}" if dqn.reward_scale != 1 else "")
             + (f"; its training env only: {teacher_only}" if teacher_only else ""),
             softened_teacher_note(run),
             f"- students: alpha {student.alpha} (hybrid) / 0 (IL), T {student.temperature}, "
@@ -211,9 +212,16 @@ def softened_teacher_note(run: Run) -> str:
     entropy = -(policy * policy.clamp_min(1e-12).log()).sum(-1).mean().item()
     uniform = math.log(values.shape[-1])
     spread = (values.max(-1).values - values.min(-1).values).mean().item()
+    dqn = run.config.dqn
+    if dqn.reward_clip:
+        learnt_on = f"rewards clipped to ±{dqn.reward_clip:g}"
+    elif dqn.reward_scale != 1:
+        learnt_on = f"the game's rewards times {dqn.reward_scale:g}"
+    else:
+        learnt_on = "the game's rewards"
     return (
         f"- softened teacher (T {temperature}) on the RL-expert states: mean entropy "
         f"{entropy:.3f} nats against ln {values.shape[-1]} = {uniform:.3f} for a uniform policy; "
-        f"the teacher's Q-values spread {spread:.3g} across actions on average (T assumes "
-        "Q-values on the game's score scale)"
+        f"the teacher's Q-values, learnt on {learnt_on}, spread {spread:.3g} across actions on "
+        "average (T assumes Q-values on the game's score scale)"
     )

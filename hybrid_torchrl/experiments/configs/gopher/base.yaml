@@ -43,6 +43,7 @@ dqn:
   n_steps: 1             # Algorithm 1's one-step targets (torchrl's MultiStepTransform for more)
   dueling: false          # one Q output per action (true: a dueling network's two streams)
   reward_clip: 1.0        # DeepMind's DQN: the learner sees rewards clipped to [-1, 1]
+  reward_scale: 1.0       # the learner's rewards times this (not with reward_clip: set one)
   checkpoint_every: 100000
 student:
   alpha: 0.8              # paper IV-B

@@ -7,7 +7,9 @@ from, it splits the steps by what the student's frame stack shows (is the apple 
 stack, has the player moved) and, for a still player under an apple seen in every frame, by the
 apple's age, which the frames do not show. For each group it prints how often the proxy rests,
 how often the student's most likely action is rest, and the student's mean probability of rest;
-then the confusion matrix of proxy actions against the student's argmax.
+then, where the proxy moves, how often the student's argmax moves toward the apple, on the first
+move after a rest (no motion in the frames to copy) and while moving; then the confusion matrix
+of proxy actions against the student's argmax.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def main() -> None:
     proxy_rests = actions == REST
 
     env = make_apple_env(1, obs_type="pixels", frame_size=size, frame_stack=stack, seed=0)
-    student = load_student(env, f"{args.run}/students/{args.student}")
+    student = load_student(env, f"{args.run}/students/{args.student}", rest_action=REST)
     with torch.no_grad():
         logits = torch.cat(
             [
@@ -82,6 +84,31 @@ def main() -> None:
     print("same apple in every frame, player still, by the apple's age (not in the frames):")
     for ticks in range(lifetime + 1):
         line(f"  age {ticks} ticks", same_apple & still & (age == ticks))
+
+    # Direction: does the student's move go toward the apple when it has no motion to copy
+    # (the first move after a rest) as well as when the player is already moving?
+    px, py = player[:, -1] % size, player[:, -1] // size
+    ax, ay = apple_at[:, -1] % size, apple_at[:, -1] // size
+
+    def toward(action: torch.Tensor) -> torch.Tensor:
+        mx, my = action % 3 - 1, action // 3 - 1
+        before = (ax - px).abs() + (ay - py).abs()
+        after = (ax - px - mx).abs() + (ay - py - my).abs()
+        return (after < before) & (action != REST)
+
+    moves = ~proxy_rests
+    print("steps where the proxy moves: the student's argmax")
+    print(f"{'situation':44s} {'steps':>6s} {'rest':>6s} {'toward apple':>13s} {'top-1':>6s}")
+    for name, mask in (
+        ("first move (player still in every frame)", moves & same_apple & still),
+        ("player moving", moves & apple_seen[:, -1] & ~still),
+    ):
+        if mask.sum():
+            print(
+                f"{name:44s} {mask.sum():6d} {(argmax[mask] == REST).float().mean():6.3f} "
+                f"{toward(argmax)[mask].float().mean():13.3f} "
+                f"{(argmax[mask] == actions[mask]).float().mean():6.3f}"
+            )
 
     confusion = torch.zeros(len(ACTION_NAMES), len(ACTION_NAMES), dtype=torch.long)
     confusion.index_put_((actions, argmax), torch.ones_like(actions), accumulate=True)

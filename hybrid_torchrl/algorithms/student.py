@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from hybrid_torchrl.algorithms.common import load_trained, trained_run, write_config
 from hybrid_torchrl.algorithms.loop import CHECKPOINT_FILE
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.modules import CNN_LAYOUTS, make_student
+from hybrid_torchrl.modules import CNN_LAYOUTS, STUDENT_HEADS, make_student
 from hybrid_torchrl.objectives import DistillMixLoss
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
@@ -47,6 +47,11 @@ class StudentConfig:
     hidden: list[int] = field(default_factory=lambda: [512])
     cnn: str = "nature"
     """Layout of the frame torso (:data:`~hybrid_torchrl.modules.CNN_LAYOUTS`)."""
+    head: str = "joint"
+    """How the action distribution is built (:data:`~hybrid_torchrl.modules.STUDENT_HEADS`):
+    ``joint``, one softmax from the whole observation (the paper's network); ``factored``, rest
+    or move from the frame stack and the move's direction from the last frame only
+    (:class:`~hybrid_torchrl.modules.FactoredPolicyNet`)."""
     obs_key: str = "observation"
 
     def __post_init__(self) -> None:
@@ -63,10 +68,12 @@ class StudentConfig:
             raise ValueError(f"student.lr must be > 0, got {self.lr}")
         if self.cnn not in CNN_LAYOUTS:
             raise ValueError(f"student.cnn must be one of {CNN_LAYOUTS}, got {self.cnn!r}")
+        if self.head not in STUDENT_HEADS:
+            raise ValueError(f"student.head must be one of {STUDENT_HEADS}, got {self.head!r}")
 
 
 def _build_student(
-    obs_shape: Sequence[int], n_actions: int, config: StudentConfig
+    obs_shape: Sequence[int], n_actions: int, config: StudentConfig, rest_action: int | None
 ) -> TensorDictModule:
     return make_student(
         obs_shape,
@@ -75,6 +82,8 @@ def _build_student(
         hidden=config.hidden,
         dropout=config.dropout,
         cnn=config.cnn,
+        head=config.head,
+        rest_action=rest_action,
     )
 
 
@@ -85,6 +94,7 @@ def train_student(
     out_dir: str | Path,
     *,
     n_actions: int,
+    rest_action: int | None = None,
     seed: int = 0,
     device: str | torch.device = "cpu",
     logger: Logger | None = None,
@@ -97,6 +107,7 @@ def train_student(
     1,500); every epoch ends with the test cross-entropy and accuracy on both test sets, written
     to ``out_dir/curve.csv`` and the logger (``eval/<name>/...``). A source whose weight is 0 may
     be ``None``. Resumes from ``out_dir/checkpoint.pt`` at the last finished epoch.
+    ``rest_action`` (the game's rest or no-op action) is needed by ``config.head="factored"``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -128,7 +139,7 @@ def train_student(
     # network, loss, optimiser
     example = next(iter(test.values()))
     obs_shape = example[config.obs_key].shape[1:]
-    student = _build_student(obs_shape, n_actions, config).to(device)
+    student = _build_student(obs_shape, n_actions, config, rest_action).to(device)
     loss = DistillMixLoss(student, alpha=config.alpha, temperature=config.temperature)
     optimizer = torch.optim.Adam(loss.parameters(), lr=config.lr)
 
@@ -219,6 +230,8 @@ def load_student(
     out_dir: str | Path,
     config: StudentConfig | None = None,
     device: str | torch.device = "cpu",
+    *,
+    rest_action: int | None = None,
 ) -> TensorDictModule:
     """The trained student from ``out_dir/student.pt``, in eval mode (dropout off).
 
@@ -231,6 +244,8 @@ def load_student(
         out_dir: the folder :func:`train_student` wrote.
         config: the training config; defaults to ``out_dir/config.json``.
         device: where the student goes.
+        rest_action: the game's rest (no-op) action, as it was in training: a student with
+            ``head="factored"`` needs it.
 
     Raises:
         FileNotFoundError: ``student.pt`` (or ``config.json``) is missing.
@@ -241,6 +256,6 @@ def load_student(
     )
     obs_shape = tuple(env.observation_spec[config.obs_key].shape[env.batch_dims :])
     n_actions = int(env.action_spec.space.n)
-    student = _build_student(obs_shape, n_actions, config)
+    student = _build_student(obs_shape, n_actions, config, rest_action)
     fits = f"an env with {config.obs_key!r} of shape {obs_shape} and {n_actions} actions"
     return load_trained(student, weights, device, fits=fits)

@@ -273,6 +273,14 @@ def _discrete(game: str) -> tuple[PaperSetting, ...]:
             source_value="nature",
         ),
         PaperSetting(
+            "student.head",
+            "Student action distribution",
+            NOT_STATED,
+            source="joint: one softmax over the actions from the whole frame stack, as the "
+            "DQN network the student is built on",
+            source_value="joint",
+        ),
+        PaperSetting(
             "evaluation.student_actions",
             "How the students act",
             NOT_STATED,

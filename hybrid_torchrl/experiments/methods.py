@@ -44,9 +44,12 @@ class DiscreteMethod:
 
     Args:
         n_actions: size of the game's discrete action space.
+        rest_action: the game's rest (no-op) action, which ``student.head="factored"`` gives
+            to its timing head.
     """
 
     n_actions: int
+    rest_action: int | None = None
     teacher: str = "dqn"
     rl_expert_rename: dict[str, str] = field(
         # The teacher's Q-values are what DistillMixLoss softens into its targets.
@@ -94,6 +97,7 @@ class DiscreteMethod:
             replace(run.config.student, alpha=alpha),
             out_dir,
             n_actions=self.n_actions,
+            rest_action=self.rest_action,
             name=name,
             **run.training_options(logger, collector=False),
         )
@@ -102,7 +106,13 @@ class DiscreteMethod:
     def load_student(
         self, run: Run, env: EnvBase, alpha: float, out_dir: Path, device: str
     ) -> TensorDictModule:
-        return load_student(env, out_dir, replace(run.config.student, alpha=alpha), device)
+        return load_student(
+            env,
+            out_dir,
+            replace(run.config.student, alpha=alpha),
+            device,
+            rest_action=self.rest_action,
+        )
 
     def student_policy(self, run: Run, student: TensorDictModule) -> Policy:
         return student_policy(

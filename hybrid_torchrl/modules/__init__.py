@@ -13,8 +13,10 @@ from hybrid_torchrl.modules.builders import (
 )
 from hybrid_torchrl.modules.networks import (
     CNN_LAYOUTS,
+    STUDENT_HEADS,
     DiscretePolicyNet,
     Discriminator,
+    FactoredPolicyNet,
     NatureCNN,
 )
 from hybrid_torchrl.modules.policies import (
@@ -33,9 +35,11 @@ from hybrid_torchrl.modules.sampler import TanhNormalSampler
 __all__ = [
     "CNN_LAYOUTS",
     "STUDENT_ACTIONS",
+    "STUDENT_HEADS",
     "ConstantPolicy",
     "DiscretePolicyNet",
     "Discriminator",
+    "FactoredPolicyNet",
     "NatureCNN",
     "Policy",
     "TanhNormalSampler",

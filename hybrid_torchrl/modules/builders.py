@@ -16,7 +16,12 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ProbabilisticActor, QValueActor, TanhNormal, ValueOperator
 
-from hybrid_torchrl.modules.networks import DiscretePolicyNet, Discriminator
+from hybrid_torchrl.modules.networks import (
+    STUDENT_HEADS,
+    DiscretePolicyNet,
+    Discriminator,
+    FactoredPolicyNet,
+)
 
 __all__ = [
     "make_ddpg_actor",
@@ -66,6 +71,8 @@ def make_student(
     hidden: Sequence[int] = (512,),
     dropout: float = 0.5,
     cnn: str = "nature",
+    head: str = "joint",
+    rest_action: int | None = None,
 ) -> TensorDictModule:
     """The discrete student: action logits at ``"logits"`` from ``obs_key``.
 
@@ -78,8 +85,37 @@ def make_student(
         hidden: hidden widths.
         dropout: dropout after each hidden layer (the paper's 0.5).
         cnn: the frame torso's layout.
+        head: ``"joint"``: one softmax over the actions from the whole observation
+            (:class:`~hybrid_torchrl.modules.networks.DiscretePolicyNet`); ``"factored"``: rest or
+            move from the frame stack, the move's direction from the last frame
+            (:class:`~hybrid_torchrl.modules.networks.FactoredPolicyNet`, whose logits are
+            log-probabilities).
+        rest_action: the game's rest (no-op) action; the factored head needs it.
+
+    Raises:
+        ValueError: ``head`` is not one of
+            :data:`~hybrid_torchrl.modules.networks.STUDENT_HEADS`, or ``"factored"`` without a
+            ``rest_action`` or on observations that are not frames.
     """
-    net = DiscretePolicyNet(obs_shape, n_actions, hidden=list(hidden), dropout=dropout, cnn=cnn)
+    if head == "joint":
+        net: nn.Module = DiscretePolicyNet(
+            obs_shape, n_actions, hidden=list(hidden), dropout=dropout, cnn=cnn
+        )
+    elif head == "factored":
+        if rest_action is None:
+            raise ValueError(
+                "student.head='factored' needs the game's rest action (rest_action), got None"
+            )
+        net = FactoredPolicyNet(
+            obs_shape,
+            n_actions,
+            rest_action=rest_action,
+            hidden=list(hidden),
+            dropout=dropout,
+            cnn=cnn,
+        )
+    else:
+        raise ValueError(f"student.head must be one of {STUDENT_HEADS}, got {head!r}")
     return TensorDictModule(net, in_keys=[obs_key], out_keys=["logits"])
 
 

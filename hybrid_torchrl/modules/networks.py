@@ -6,12 +6,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torchrl.modules import MLP
 from torchrl.modules.models.models import DuelingMlpDQNet
 
 CNN_LAYOUTS = ("nature", "nips")
 """The conv stacks :class:`NatureCNN` builds: Mnih et al.'s 2015 (Nature) and 2013 (NIPS) DQN."""
+
+STUDENT_HEADS = ("joint", "factored")
+"""How a discrete student's action distribution is built: one softmax over every action from the
+whole frame stack (``joint``), or :class:`FactoredPolicyNet`'s rest-or-move times direction."""
 
 # (width, kernel, stride) per conv layer
 _CONVS = {
@@ -159,6 +164,159 @@ class DiscretePolicyNet(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         return self.net(observation)
+
+
+class KeypointTorso(nn.Module):
+    r"""Where things are in a frame relative to each other: a spatial soft-argmax over learned
+    feature maps, read as differences of positions.
+
+    Two 3x3 convolutions at full resolution give ``keypoints`` feature maps :math:`f_k`. Each map
+    is standardised over its pixels (:math:`z_k = (f_k - \bar f_k) / \sigma(f_k)`), becomes a
+    probability map :math:`p_k = \mathrm{softmax}_{ij}(e^{\beta} z_{kij})` (:math:`\beta` learned,
+    0 at first) and is read as its expected position
+    :math:`(\sum_{ij} p_{kij} x_j, \sum_{ij} p_{kij} y_i)` on a ``[-1, 1]`` grid, a spatial
+    soft-argmax (Levine et al., 2016, "End-to-end training of deep visuomotor policies"). An MLP
+    (``hidden``, ReLU, dropout after each hidden layer) reads the differences of every pair of
+    positions, ``keypoints * (keypoints - 1)`` numbers.
+
+    A policy of the form "step toward the goal" is then one function of a few differences, the
+    same on every cell, where a conv torso ending in a dense layer has to learn it anew for each
+    pair of cells, and answers at random on pairs its data rarely holds (an arena's corners).
+    The standardisation makes a small object on a plain background stand out by many standard
+    deviations from the first update, so the soft-argmax is sharp before the convolutions grow.
+
+    Input ``[*B, C, S, S]`` (uint8 frames are scaled to ``[0, 1]``), output ``[*B, out_features]``.
+
+    Args:
+        in_channels: frames ``C``.
+        out_features: outputs of the MLP.
+        hidden: the MLP's hidden widths.
+        keypoints: feature maps, each one position. Default 8.
+        dropout: dropout after each hidden layer of the MLP.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_features: int,
+        *,
+        hidden: Sequence[int] = (256,),
+        keypoints: int = 8,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if keypoints < 2:
+            raise ValueError(
+                f"keypoints must be >= 2 (it reads their differences), got {keypoints}"
+            )
+        self.convs = nn.Sequential(
+            nn.Conv2d(in_channels, keypoints, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(keypoints, keypoints, 3, padding=1),
+        )
+        self.log_scale = nn.Parameter(torch.zeros(()))
+        self.mlp = _FloatMLP(keypoints * (keypoints - 1), out_features, hidden, dropout=dropout)
+        self.out_features = out_features
+
+    def positions(self, frames: torch.Tensor) -> torch.Tensor:
+        """The keypoints' expected positions ``[*B, 2 * keypoints]``: every x, then every y."""
+        x = frames.float() / 255.0 if not frames.is_floating_point() else frames
+        batch, (height, width) = x.shape[:-3], x.shape[-2:]
+        maps = self.convs(x.reshape(-1, *x.shape[-3:])).flatten(2)  # [N, K, H * W]
+        n, k = maps.shape[:2]
+        z = (maps - maps.mean(-1, keepdim=True)) / (maps.std(-1, keepdim=True) + 1e-5)
+        p = (z * self.log_scale.exp()).softmax(-1).view(n, k, height, width)
+        xs = torch.linspace(-1.0, 1.0, width, device=x.device)
+        ys = torch.linspace(-1.0, 1.0, height, device=x.device)
+        coords = torch.cat([(p.sum(-2) * xs).sum(-1), (p.sum(-1) * ys).sum(-1)], dim=-1)
+        return coords.reshape(*batch, 2 * k)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        coords = self.positions(frames)
+        k = coords.shape[-1] // 2
+        i, j = torch.triu_indices(k, k, offset=1, device=coords.device)
+        xs, ys = coords[..., :k], coords[..., k:]
+        return self.mlp(torch.cat([xs[..., i] - xs[..., j], ys[..., i] - ys[..., j]], dim=-1))
+
+
+class FactoredPolicyNet(nn.Module):
+    r"""A student whose action distribution factors into *when* to move and *where*.
+
+    * The timing head, a :class:`NatureCNN` (``cnn`` layout, ``hidden[-1]`` wide) over the whole
+      stack ``[C, S, S]``, gives :math:`p_{rest}(s)`, the probability of the rest action (one
+      logit, a sigmoid).
+    * The direction head, a :class:`KeypointTorso` over the last frame ``[1, S, S]`` only, gives
+      a softmax :math:`d(s)` over the other ``n_actions - 1`` actions.
+
+    .. math::
+
+        \pi(\text{rest}|s) = p_{rest}(s), \qquad
+        \pi(m|s) = (1 - p_{rest}(s))\, d_m(s) \quad (m \neq \text{rest})
+
+    A joint softmax over a stack of frames can take its direction from the motion the frames
+    show rather than from where the goal is: it copies the demonstrator's last move (a causal
+    confusion), and with no motion to copy, on the first move after a rest, it guesses. Here the
+    direction sees no motion, only where things are, while the decision to start or stop still
+    sees the whole history it needs (how long the goal has been in sight).
+
+    The output is :math:`\log \pi(a|s)` over all ``n_actions`` in the action order: normalised
+    logits, so a softmax, a log-softmax, a cross-entropy and an argmax read them as they read
+    :class:`DiscretePolicyNet`'s logits.
+
+    Args:
+        obs_shape: ``(C, S, S)`` stacked frames, the newest last (torchrl's ``CatFrames``).
+        n_actions: number of actions, at least 2.
+        rest_action: index of the action the timing head owns (the Apple game's rest, an
+            Atari game's NOOP).
+        hidden: the timing torso's width is ``hidden[-1]``; the direction MLP's hidden widths.
+        dropout: dropout after the hidden layers of both heads.
+        cnn: the timing torso's layout (:data:`CNN_LAYOUTS`).
+
+    Raises:
+        ValueError: ``obs_shape`` is not square frames, ``n_actions < 2`` or ``rest_action`` is
+            not an action index.
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        n_actions: int,
+        *,
+        rest_action: int,
+        hidden: Sequence[int] = (512,),
+        dropout: float = 0.0,
+        cnn: str = "nature",
+    ) -> None:
+        super().__init__()
+        obs_shape = tuple(int(s) for s in obs_shape)
+        if len(obs_shape) != 3 or obs_shape[1] != obs_shape[2]:
+            raise ValueError(
+                "the factored student head reads stacked frames [C, S, S] (its direction head "
+                f"sees the last frame only), got observation shape {obs_shape}"
+            )
+        if n_actions < 2:
+            raise ValueError(f"the factored student head needs n_actions >= 2, got {n_actions}")
+        if isinstance(rest_action, bool) or not 0 <= int(rest_action) < n_actions:
+            raise ValueError(
+                f"rest_action must be an action index in [0, {n_actions}), got {rest_action!r}"
+            )
+        channels, size = obs_shape[0], obs_shape[1]
+        width = hidden[-1]
+        self.timing = nn.Sequential(
+            NatureCNN(channels, size, out_features=width, dropout=dropout, layout=cnn),
+            nn.Linear(width, 1),
+        )
+        self.direction = KeypointTorso(1, n_actions - 1, hidden=hidden, dropout=dropout)
+        self.obs_shape = obs_shape
+        self.n_actions = n_actions
+        self.rest_action = int(rest_action)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        rest_logit = self.timing(observation)  # [*B, 1]
+        direction = self.direction(observation[..., -1:, :, :]).log_softmax(-1)
+        log_move = F.logsigmoid(-rest_logit) + direction
+        r = self.rest_action
+        return torch.cat([log_move[..., :r], F.logsigmoid(rest_logit), log_move[..., r:]], -1)
 
 
 def _dueling_head(

@@ -126,3 +126,45 @@ def test_load_student_reports_missing_and_mismatched_weights(datasets, tmp_path:
     train_student(None, datasets["human"], config, tmp_path, n_actions=N_ACTIONS, progress=False)
     with pytest.raises(ValueError, match=r"'observation' of shape \(9,\)"):
         load_student(_env(obs_dim=9), tmp_path)
+
+
+def test_a_factored_student_trains_on_frames_and_loads_back_with_its_rest_action(
+    tmp_path: Path,
+) -> None:
+    from tests.modules.test_networks import REST, _toy_rule
+
+    frames, actions = _toy_rule(200, torch.Generator().manual_seed(0))
+    episode = TensorDict(
+        {
+            "observation": frames,
+            "action": actions,
+            "next": {
+                "observation": frames,
+                "reward": torch.zeros(200, 1),
+                "done": torch.zeros(200, 1, dtype=torch.bool),
+                "terminated": torch.zeros(200, 1, dtype=torch.bool),
+                "truncated": torch.zeros(200, 1, dtype=torch.bool),
+            },
+        },
+        [200],
+    )
+    episode["next", "done"][-1] = True
+    episode["next", "truncated"][-1] = True
+    with ExpertDataset.writer(tmp_path / "human", source="human_proxy", env_id="Toy-v0") as w:
+        w.add_episode(episode)
+    config = _config(alpha=0.0, epochs=1, train_size=160, test_size=40, head="factored")
+    human = ExpertDataset.open(tmp_path / "human")
+    out = tmp_path / "student"
+    with pytest.raises(ValueError, match="needs the game's rest action"):
+        train_student(None, human, config, out, n_actions=9, progress=False)
+    student = train_student(None, human, config, out, n_actions=9, rest_action=REST, progress=False)
+    env = SpecOnlyEnv(
+        2,
+        {"observation": Unbounded(shape=(3, 10, 10), dtype=torch.uint8)},
+        Categorical(9, shape=()),
+    )
+    loaded = load_student(env, out, rest_action=REST)
+    for name, value in student.state_dict().items():
+        assert torch.equal(loaded.state_dict()[name], value)
+    with pytest.raises(ValueError, match="needs the game's rest action"):
+        load_student(env, out)

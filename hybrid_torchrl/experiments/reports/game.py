@@ -97,7 +97,12 @@ class GameReport:
         teacher_only = ", ".join(f"`{key}={value}`" for key, value in env.teacher_game.items())
         return [
             f"- teacher observation: `{dqn.obs_key}`; students: {env.frame_stack} stacked "
-            f"{env.frame_size}x{env.frame_size} frames",
+            f"{env.frame_size}x{env.frame_size} frames"
+            + (
+                ", an episode's first stacks padded with blank frames"
+                if env.frame_padding == "zeros"
+                else ""
+            ),
             f"- DQN: {dqn.total_frames} frames, lr {dqn.lr}, batch {dqn.batch_size}, "
             f"gamma {dqn.gamma}, {dqn.loss_function} loss"
             + (", Double DQN" if dqn.double_dqn else "")
@@ -111,7 +116,13 @@ class GameReport:
             f"- students: alpha {student.alpha} (hybrid) / 0 (IL), T {student.temperature}, "
             f"lr {student.lr}, dropout {student.dropout}, {student.epochs} epochs, "
             f"split {student.train_size} / {student.test_size} per source, "
-            f"`{student.cnn}` frame torso",
+            f"`{student.cnn}` frame torso"
+            + (
+                ", factored head (rest or move from the frame stack, the move's direction from "
+                "the last frame)"
+                if student.head == "factored"
+                else ""
+            ),
         ]
 
     def charts(self, run: Run, rows: list[dict[str, Any]], human: ExpertDataset) -> list[str]:

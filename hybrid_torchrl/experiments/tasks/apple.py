@@ -67,7 +67,7 @@ def apple_task(config: Any) -> Task:
     return Task(
         name="apple",
         env_id=ENV_ID,
-        method=DiscreteMethod(n_actions=NUM_ACTIONS),
+        method=DiscreteMethod(n_actions=NUM_ACTIONS, rest_action=REST),
         report=GameReport(n_actions=NUM_ACTIONS),
         make_env=make_env,
         make_teacher_env=partial(make_env, game=teacher_game),

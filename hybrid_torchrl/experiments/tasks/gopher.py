@@ -55,7 +55,7 @@ def gopher_task(config: Any) -> Task:
     return Task(
         name="gopher",
         env_id=GOPHER_ENV_ID,
-        method=DiscreteMethod(n_actions=N_ACTIONS),
+        method=DiscreteMethod(n_actions=N_ACTIONS, rest_action=NOOP),
         report=GameReport(n_actions=N_ACTIONS),
         make_env=partial(_make_env, **options),
         make_teacher_env=partial(_make_env, **teacher_options),

@@ -50,6 +50,7 @@ student:
   train_size: 14500
   test_size: 1500
   hidden: [512]
+  head: joint          # joint: one softmax over the stack (the paper's) | factored: FactoredPolicyNet
   obs_key: observation
 evaluation:
   episodes: 400

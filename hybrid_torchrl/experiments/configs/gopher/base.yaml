@@ -55,6 +55,7 @@ student:
   train_size: 50000
   test_size: 5000
   hidden: [512]
+  head: joint          # joint: one softmax over the stack (the paper's) | factored: FactoredPolicyNet
   obs_key: observation
 evaluation:
   episodes: 400

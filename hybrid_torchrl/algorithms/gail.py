@@ -67,8 +67,10 @@ from hybrid_torchrl.modules import (
     make_gail_value,
 )
 from hybrid_torchrl.modules.sampler import (
+    PREIMAGE_KEY,
     calls_directly,
     check_tanh_normal_actor,
+    tanh_normal_draw_log_prob,
     tanh_normal_log_prob,
     tanh_normal_params,
 )
@@ -552,10 +554,17 @@ class _GAILLoop(TrainingLoop):
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
         config = self.config
+        backend = self.backend or CollectorConfig()
+        # In one process, and with torchrl's MultiSyncCollector (its workers wait for the new
+        # weights before each batch), every action of a batch is drawn by the weights train_on
+        # starts from, so the draws leave their pre-tanh values and train_on scores the batch
+        # in one vectorised pass. An asynchronous collector's batch may come from older
+        # weights: its draws keep their own log-probabilities, which PPO's ratio needs.
+        on_policy = backend.backend == "single" or backend.sync
         # The same draws as the actor's TanhNormal, without building a distribution per step;
         # GAE and the scores find episode ends by "done", so no trajectory ids either.
         collector = self.training_collector(
-            TanhNormalSampler(self.policy),
+            TanhNormalSampler(self.policy, log_prob=not on_policy),
             remaining_frames,
             frames_per_batch=config.frames_per_batch,
             track_traj_ids=False,
@@ -572,6 +581,11 @@ class _GAILLoop(TrainingLoop):
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
         self.batches += 1
+        preimage = batch.pop(PREIMAGE_KEY, None)
+        if preimage is not None:  # drawn by these weights, not yet scored (see make_collector)
+            params, dist = self.policy.module
+            loc, scale = (batch.get(key) for key in params.out_keys)
+            batch.set(dist.log_prob_key, tanh_normal_draw_log_prob(preimage, loc, scale))
         # Not the collector's postproc: torchrl applies that to the collector's reused buffer,
         # where the first batch's ("next", "env_reward") would survive and DiscriminatorReward,
         # which keeps an existing env reward, would never renew it.
@@ -839,14 +853,20 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
 
 
 def _adam(params: Any, lr: float) -> torch.optim.Adam:
-    """torch's Adam with ``foreach=True``.
+    """torch's fused Adam: one kernel per step over every parameter tensor.
 
-    On the CPU torch defaults to its single-tensor loop, a dozen small ops per parameter
-    tensor at every step; the foreach path runs each op once over all of them. Its arithmetic
-    is the single-tensor path's, so seeded runs train bit for bit as before (a test checks it;
-    fused Adam, which rounds differently, did not).
+    On the CPU torch defaults to its single-tensor loop, a dozen small ops per parameter tensor
+    at every step; on GAIL's small networks that per-op cost is most of the step (the foreach
+    path, one op over all tensors, takes about half as long, the fused kernel about a sixth).
+    The fused kernel computes Adam's update in another order of operations, so its weights
+    differ from the single-tensor path's by float rounding (a test bounds it) and a seeded run
+    follows another trajectory than with torch's default.
     """
-    return torch.optim.Adam(params, lr=lr, foreach=True)
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except RuntimeError:  # a device torch has no fused Adam kernel for
+        return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

@@ -29,9 +29,14 @@ __all__ = [
     "TanhNormalSampler",
     "calls_directly",
     "check_tanh_normal_actor",
+    "PREIMAGE_KEY",
+    "tanh_normal_draw_log_prob",
     "tanh_normal_log_prob",
     "tanh_normal_params",
 ]
+
+PREIMAGE_KEY = "action_preimage"
+"""Where :class:`TanhNormalSampler` with ``log_prob=False`` writes each draw's pre-tanh value."""
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _LOG_2 = math.log(2.0)
@@ -66,6 +71,13 @@ class TanhNormalSampler(TensorDictModuleBase):
         actor: a ``ProbabilisticActor`` of a parameter module (one ``TensorDictModule`` writing
             ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` with ``return_log_prob``,
             as :func:`~hybrid_torchrl.modules.make_gail_policy` builds.
+        log_prob: whether each draw's log-probability is written. ``False`` writes the draw's
+            pre-tanh value :math:`u` at :data:`PREIMAGE_KEY` instead, and leaves the scoring to
+            a caller that scores a whole batch at once with :func:`tanh_normal_draw_log_prob`
+            (GAIL's trainer, whose collected batch is all drawn by the current weights): the
+            same formula on the same values in one vectorised pass, instead of a dozen small
+            ops at every step. Only float rounding differs (over a batch torch vectorises
+            ``softplus`` and ``log``).
 
     Raises:
         ValueError: the actor is not of that form (another distribution or bounds, extra
@@ -93,9 +105,12 @@ class TanhNormalSampler(TensorDictModuleBase):
         True
     """
 
-    def __init__(self, actor: ProbabilisticTensorDictSequential) -> None:
+    def __init__(self, actor: ProbabilisticTensorDictSequential, *, log_prob: bool = True) -> None:
         super().__init__()
         check_tanh_normal_actor(actor, "TanhNormalSampler")
+        if not isinstance(log_prob, bool):
+            raise ValueError(f"log_prob must be True or False, got {log_prob!r}")
+        self.log_prob = log_prob
         params, dist = actor.module
         self.actor = actor  # the only submodule: the state dict is the actor's
         self._default_interaction = dist.default_interaction_type
@@ -103,11 +118,22 @@ class TanhNormalSampler(TensorDictModuleBase):
         self._log_prob_key = dist.log_prob_key
         self._direct = calls_directly(params, 2)
         self.in_keys = list(actor.in_keys)
-        self.out_keys = [*params.out_keys, self._action_key, self._log_prob_key]
+        self.out_keys = [
+            *params.out_keys,
+            self._action_key,
+            self._log_prob_key if log_prob else PREIMAGE_KEY,
+        ]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if (interaction_type() or self._default_interaction) is not InteractionType.RANDOM:
-            return self.actor(tensordict)
+            tensordict = self.actor(tensordict)
+            if not self.log_prob:
+                # The same keys on every path: a collector allocates its batches from one call
+                # of the policy, made outside its rollout's exploration type.
+                action = tensordict.get(self._action_key)
+                limit = 1.0 - torch.finfo(action.dtype).resolution
+                tensordict.set(PREIMAGE_KEY, action.detach().clamp(-limit, limit).atanh())
+            return tensordict
         with torch.no_grad():
             params = self.actor.module[0]
             loc_key, scale_key = params.out_keys
@@ -121,12 +147,38 @@ class TanhNormalSampler(TensorDictModuleBase):
             preimage = loc + eps * scale
             limit = 1.0 - torch.finfo(preimage.dtype).resolution
             action = preimage.tanh().clamp(-limit, limit)
-            # Per step, not once per batch: over a batch torch vectorises softplus and log,
-            # whose rounding differs from the scalar path of a single step's six values.
-            log_prob = _normal_log_density(preimage, loc, scale) - _tanh_log_jacobian(preimage)
             tensordict.set(self._action_key, action)
-            tensordict.set(self._log_prob_key, log_prob)
+            if self.log_prob:
+                tensordict.set(self._log_prob_key, tanh_normal_draw_log_prob(preimage, loc, scale))
+            else:
+                tensordict.set(PREIMAGE_KEY, preimage)
         return tensordict
+
+
+def tanh_normal_draw_log_prob(
+    preimage: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor
+) -> torch.Tensor:
+    r"""The log-probability of the draw :math:`a = \tanh(u)` from its pre-tanh value ``u``
+    (``preimage``), over the last dimension, as ``TanhNormal``'s ``rsample_and_log_prob``
+    computes it:
+
+    .. math::
+        \log \pi(a) = \sum_i \Big[\log \mathcal{N}(u_i; \mu_i, \sigma_i)
+            - 2\big(\log 2 - u_i - \mathrm{softplus}(-2 u_i)\big)\Big]
+
+    Unlike :func:`tanh_normal_log_prob`, which recovers :math:`u` from the action by
+    ``atanh``, this reads the exact :math:`u`, which for a saturated action the float32
+    ``tanh`` no longer holds.
+
+    Args:
+        preimage: the pre-tanh draws ``u``, ``[*B, d]``.
+        loc: the Gaussian's mean, broadcastable to ``preimage``.
+        scale: its standard deviation, broadcastable to ``preimage``.
+
+    Returns:
+        ``[*B]`` log-probabilities.
+    """
+    return _normal_log_density(preimage, loc, scale) - _tanh_log_jacobian(preimage)
 
 
 def check_tanh_normal_actor(actor: ProbabilisticTensorDictSequential, user: str) -> None:

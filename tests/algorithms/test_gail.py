@@ -34,6 +34,7 @@ from hybrid_torchrl.algorithms.gail import GAILConfig, load_gail, train_gail
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.data.writer import REQUIRED_KEYS
+from hybrid_torchrl.modules import TanhNormalSampler
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 
 
@@ -603,37 +604,40 @@ def test_a_checkpoint_of_the_functional_ppo_layout_resumes(experts, tmp_path: Pa
     assert load_checkpoint(tmp_path / "checkpoint.pt")["frames"] == 512
 
 
-def _single_tensor_adam(params, lr: float) -> torch.optim.Adam:
-    return torch.optim.Adam(params, lr=lr, foreach=False)
-
-
 class _TorchrlLogProbPPOLoss(ClipPPOLoss):
     """ClipPPOLoss as torchrl ships it, with the trainer's constructor signature."""
 
 
-def _the_actor_itself(actor):
-    """The collection policy as torchrl runs it: the ProbabilisticActor and its TanhNormal."""
+def _per_step_sampler(actor, *, log_prob: bool) -> TanhNormalSampler:
+    """The trainer's sampler, writing every draw's log-probability as it is made."""
+    return TanhNormalSampler(actor, log_prob=True)
+
+
+def _the_actor_itself(actor, *, log_prob: bool):
+    """The collection policy as torchrl runs it: the ProbabilisticActor and its TanhNormal
+    (which writes every draw's log-probability whatever the sampler was asked for)."""
     return actor
 
 
 @pytest.mark.parametrize(
     ("name", "default"),
     [
-        ("_adam", _single_tensor_adam),
         ("_TanhNormalClipPPOLoss", _TorchrlLogProbPPOLoss),
         ("TanhNormalSampler", _the_actor_itself),
     ],
-    ids=["single-tensor-adam", "torchrl-ppo-loss", "torchrl-actor"],
+    ids=["torchrl-ppo-loss", "torchrl-actor"],
 )
 def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
     experts, tmp_path: Path, monkeypatch, name: str, default
 ) -> None:
-    # The optimisers take torch's foreach path; the PPO loss scores the actions without
-    # building the TanhNormal, calls the networks without their TensorDictModule plumbing and
-    # runs ClipPPOLoss's forward without its unread diagnostics; the collector draws actions
-    # without building the TanhNormal, through the actor's network called directly. A seeded
-    # run must end with exactly the weights of torch's single-tensor Adam, of ClipPPOLoss as
-    # torchrl ships it and of the ProbabilisticActor itself.
+    # The PPO loss scores the actions without building the TanhNormal, calls the networks
+    # without their TensorDictModule plumbing and runs ClipPPOLoss's forward without its unread
+    # diagnostics; the collector draws actions without building the TanhNormal, through the
+    # actor's network called directly. A seeded run must end with exactly the weights of
+    # ClipPPOLoss as torchrl ships it and of the ProbabilisticActor itself. (Both runs score
+    # each draw as it is made: the batch scoring train_on does by default rounds otherwise,
+    # test_batches_are_scored_by_the_weights_that_drew_them checks it.)
+    monkeypatch.setattr(gail_module, "TanhNormalSampler", _per_step_sampler)
     kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
     fast = train_gail(make_pendulum, small_config(), tmp_path / "fast", alpha=0.5, **kwargs)
     made = []
@@ -644,17 +648,95 @@ def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
 
     monkeypatch.setattr(gail_module, name, counted)
     slow = train_gail(make_pendulum, small_config(), tmp_path / "default", alpha=0.5, **kwargs)
-    # policy and discriminator; the loss; the collection policy
-    assert len(made) == (2 if name == "_adam" else 1)
+    # the loss; the collection policy
+    assert len(made) == 1
     for key, value in fast.state_dict().items():
         assert torch.equal(value, slow.state_dict()[key]), key
     fast_state = load_checkpoint(tmp_path / "fast" / "checkpoint.pt")
     slow_state = load_checkpoint(tmp_path / "default" / "checkpoint.pt")
     for part in ("ppo_loss", "disc_loss"):
         assert _equal_states(fast_state[part], slow_state[part]), part
-    # Adam's moments too (the param groups differ by their foreach flag alone)
+    # Adam's moments too
     for part in ("policy_optimizer", "disc_optimizer"):
         assert _equal_states(fast_state[part]["state"], slow_state[part]["state"]), part
+
+
+def test_fused_adam_steps_within_rounding_of_single_tensor_adam() -> None:
+    # The trainer's optimiser (fused) against torch's CPU default (the single-tensor loop) on
+    # GAIL's policy shapes: 200 steps of the same gradients end within float32 rounding, and
+    # far from where the weights started.
+    def run(make):
+        torch.manual_seed(0)
+        net = torch.nn.Sequential(
+            torch.nn.Linear(3, 100),
+            torch.nn.Tanh(),
+            torch.nn.Linear(100, 100),
+            torch.nn.Tanh(),
+            torch.nn.Linear(100, 2),
+        )
+        start = [p.detach().clone() for p in net.parameters()]
+        optimizer = make(net.parameters(), 1e-3)
+        inputs = torch.randn(200, 64, 3, generator=torch.Generator().manual_seed(1))
+        for x in inputs:
+            optimizer.zero_grad()
+            (net(x) ** 2).mean().backward()
+            optimizer.step()
+        return start, [p.detach() for p in net.parameters()]
+
+    assert gail_module._adam(torch.nn.Linear(2, 2).parameters(), 1e-3).defaults["fused"] is True
+    start, fused = run(gail_module._adam)
+    _, single = run(lambda params, lr: torch.optim.Adam(params, lr=lr, foreach=False))
+    for first, trained, other in zip(start, fused, single, strict=True):
+        assert (trained - first).abs().max() > 1e-3
+        torch.testing.assert_close(trained, other, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("collector", "per_step"),
+    [
+        (None, False),
+        (CollectorConfig(backend="multiprocess", num_workers=2, sync=True), False),
+        (CollectorConfig(backend="multiprocess", num_workers=2, sync=False), True),
+    ],
+    ids=["single", "multiprocess-sync", "multiprocess-async"],
+)
+def test_batches_are_scored_by_the_weights_that_drew_them(
+    experts, tmp_path: Path, monkeypatch, collector, per_step: bool
+) -> None:
+    # On-policy collectors leave the log-probabilities to train_on, which scores the whole
+    # batch; an asynchronous one may hand over a batch of older weights, so its draws keep their
+    # own. Either way PPO reads the log-probability of each action under the weights that drew
+    # it: the actor's own TanhNormal at on_batch time (before any update of this batch).
+    import hybrid_torchrl.algorithms.loop as loop
+
+    samplers, checked = [], []
+    real = loop.make_collector
+
+    def spy(source, policy, **kwargs):
+        samplers.append(policy)
+        kwargs.update(backend="single", num_workers=1)  # collect here: check what was asked
+        return real(source if isinstance(source, EnvBase) else source(), policy, **kwargs)
+
+    def check(batch, _):
+        actor = samplers[0].actor
+        with torch.no_grad():
+            expected = actor.get_dist(batch.clone()).log_prob(batch["action"])
+        torch.testing.assert_close(batch["action_log_prob"], expected, rtol=0, atol=1e-4)
+        checked.append(batch.numel())
+
+    monkeypatch.setattr(loop, "make_collector", spy)
+    train_gail(
+        make_pendulum,
+        small_config(),
+        tmp_path,
+        human=experts["human_proxy"],
+        alpha=0.0,
+        progress=False,
+        collector=collector,
+        on_batch=check,
+    )
+    assert [sampler.log_prob for sampler in samplers] == [per_step]
+    assert checked == [128, 128]
 
 
 def _equal_states(first, second) -> bool:

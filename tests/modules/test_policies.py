@@ -19,7 +19,9 @@ from hybrid_torchrl.modules import (
     student_policy,
 )
 from hybrid_torchrl.modules.sampler import (
+    PREIMAGE_KEY,
     calls_directly,
+    tanh_normal_draw_log_prob,
     tanh_normal_log_prob,
     tanh_normal_params,
 )
@@ -158,6 +160,36 @@ def test_tanh_normal_sampler_draws_what_the_actor_draws(batch):
     torch.testing.assert_close(
         fast["action_log_prob"].double()[inside], by_hand[inside], rtol=1e-4, atol=1e-4
     )
+
+
+def test_tanh_normal_sampler_without_log_prob_leaves_the_draws_to_be_scored_later():
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=1.5)
+    per_step, later = TanhNormalSampler(actor), TanhNormalSampler(actor, log_prob=False)
+    assert later.out_keys == ["loc", "scale", "action", PREIMAGE_KEY]
+    # large pre-tanh values: some actions saturate, where atanh(action) is no longer u
+    td = TensorDict({"observation": 5 * torch.randn(64, 3)}, [64])
+    with set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(3)
+        scored = per_step(td.clone())
+        torch.manual_seed(3)
+        drawn = later(td.clone())
+    assert "action_log_prob" not in drawn.keys()
+    for key in ("loc", "scale", "action"):
+        assert torch.equal(drawn[key], scored[key]), key
+    limit = 1.0 - torch.finfo(torch.float32).resolution
+    assert torch.equal(drawn[PREIMAGE_KEY].tanh().clamp(-limit, limit), drawn["action"])
+    assert (drawn[PREIMAGE_KEY].abs() > 9).any()  # saturated: tanh(u) rounds to the clamp
+    # the batch scored at once: the per-step values, to float rounding, saturated ones included
+    batch = tanh_normal_draw_log_prob(drawn[PREIMAGE_KEY], drawn["loc"], drawn["scale"])
+    torch.testing.assert_close(batch, scored["action_log_prob"], rtol=1e-6, atol=1e-5)
+    # outside RANDOM the actor acts, and the keys stay those a collector allocated for
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        mode = later(td.clone())
+    torch.testing.assert_close(mode[PREIMAGE_KEY].tanh().clamp(-limit, limit), mode["action"])
+    with pytest.raises(ValueError, match="log_prob must be True or False, got 1"):
+        TanhNormalSampler(actor, log_prob=1)
 
 
 def test_tanh_normal_sampler_leaves_other_exploration_types_to_the_actor():

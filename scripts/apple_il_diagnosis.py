@@ -43,7 +43,9 @@ def main() -> None:
     player = (frames == PLAYER_VALUE).flatten(2).float().argmax(-1)
     apple = (frames == APPLE_VALUE).flatten(2)
     apple_seen, apple_at = apple.any(-1), apple.float().argmax(-1)
-    still = (player == player[:, -1:]).all(-1)
+    # Blank frames (env.frame_padding=zeros, before an episode's first) show no player.
+    player_seen = (frames == PLAYER_VALUE).flatten(2).any(-1)
+    still = ((player == player[:, -1:]) | ~player_seen).all(-1)
     same_apple = apple_seen.all(-1) & (apple_at == apple_at[:, -1:]).all(-1)
     new_apple = apple_seen[:, -1] & ~same_apple
     actions = data["action"].reshape(-1)

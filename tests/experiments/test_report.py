@@ -17,6 +17,7 @@ from hybrid_torchrl.algorithms.dqn import load_dqn
 from hybrid_torchrl.algorithms.student import load_student
 from hybrid_torchrl.cli import main
 from hybrid_torchrl.data import ROLLOUT_KEYS, ExpertDataset
+from hybrid_torchrl.envs.apple.game import REST
 from hybrid_torchrl.evaluation.features import StateActionFeatures, state_key_of
 from hybrid_torchrl.evaluation.games import COLUMNS
 from hybrid_torchrl.evaluation.human_likeness import LIKENESS_COLUMNS
@@ -125,7 +126,9 @@ def test_agreement_recomputed_with_the_trained_agents(apple_smoke_run, config, h
     human_actions = human_test["action"].reshape(-1)
     env = TASKS["apple"](config).make_env(1, config.seed, "cpu")
     teacher = load_dqn(env, apple_smoke_run / "teacher", config.dqn)
-    hybrid = load_student(env, apple_smoke_run / "students" / "hybrid", config.student)
+    hybrid = load_student(
+        env, apple_smoke_run / "students" / "hybrid", config.student, rest_action=REST
+    )
     env.close()
     with torch.no_grad():
         q_values = teacher(human_test.clone())["action_value"]

@@ -30,8 +30,9 @@ Every setting is read from ``load_config("gopher", "cpu")`` at run time, so the 
 profile: env count, update ratio (SB3's ``train_freq`` is one of our collector batches in vector
 steps, and ``gradient_steps`` the updates we make on it), batch size, widths, learning rate,
 buffer, gamma, n-step, target interval (ours counts updates, SB3 frames: scaled by
-``update_every``), exploration schedule, Huber loss, gradient-norm clip, reward clip. Only the
-budget is short (``--frames``, with ``learning_starts`` small so that most frames carry updates)
+``update_every``), exploration schedule, Huber loss, gradient-norm clip, reward clip or scale.
+The first figure's loop collects in its own process, the async row with the profile's worker.
+Only the budget is short (``--frames``, with ``learning_starts`` small so that most frames carry updates)
 and the greedy evaluations and intermediate checkpoints are off. What SB3's DQN cannot do
 (Double DQN, a dueling head) it runs without; the notes say so. One torch thread for both.
 
@@ -92,7 +93,7 @@ def _make_vec_env_class():
         Takes ``make_gopher_env``'s game options (``compact_state`` must be on). Observations are
         ``float32`` ``[num_envs, STATE_SIZE]``, :func:`gopher_state` of the frame stacks and of the
         actions just taken; rewards are the real scores, clipped to ``±reward_clip`` when it is
-        > 0. A finished game's last state is in ``infos[i]["terminal_observation"]``, and
+        > 0, or times ``reward_scale`` (the learner's rewards of ``train_dqn``). A finished game's last state is in ``infos[i]["terminal_observation"]``, and
         ``"TimeLimit.truncated"`` marks a truncation; the returned state is then the reset one
         (no last action). With ``terminal_on_life_loss`` a lost carrot is terminal but the game
         goes on, as ``make_gopher_env`` and torchrl's collector reset it.
@@ -103,6 +104,7 @@ def _make_vec_env_class():
             num_envs: int,
             *,
             reward_clip: float = 0.0,
+            reward_scale: float = 1.0,
             noop_max: int = 30,
             frame_skip: int = 4,
             frame_stack: int = 4,
@@ -140,6 +142,7 @@ def _make_vec_env_class():
             )
             self._ale = self._vector.ale
             self.reward_clip = reward_clip
+            self.reward_scale = reward_scale
             self.terminal_on_life_loss = terminal_on_life_loss
             self.render_mode = None
             self._paddle_strength = np.ones(num_envs, dtype=np.float32)
@@ -166,6 +169,8 @@ def _make_vec_env_class():
             reward = reward.astype(np.float32)
             if self.reward_clip:
                 np.clip(reward, -self.reward_clip, self.reward_clip, out=reward)
+            if self.reward_scale != 1:
+                reward *= self.reward_scale
             dones = terminated | truncated
             infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             if dones.any():
@@ -276,7 +281,9 @@ def profile_setup(frames: int, learning_starts: int, seed: int) -> Setup:
     options = dict(factory.keywords)
     if not options.get("compact_state"):
         raise ValueError(f"the cpu profile's teacher env has no compact state: {options}")
-    return Setup(_short(dqn, frames, learning_starts), options, config.collector, seed)
+    # The first figure times the loop in one process whatever the profile collects with; the
+    # async row (ASYNC_COLLECTOR, the cpu profile's collector) is the other.
+    return Setup(_short(dqn, frames, learning_starts), options, CollectorConfig(), seed)
 
 
 def _teacher_env(num_envs: int, seed: int, device: str, **options: Any):
@@ -407,7 +414,10 @@ def run_sb3(setup: Setup) -> RunResult:
     from stable_baselines3 import DQN
 
     env = gopher_state_vec_env(
-        setup.dqn.num_envs, reward_clip=setup.dqn.reward_clip, **setup.game_options
+        setup.dqn.num_envs,
+        reward_clip=setup.dqn.reward_clip,
+        reward_scale=setup.dqn.reward_scale,
+        **setup.game_options,
     )
     model = DQN("MlpPolicy", env, **sb3_arguments(setup))
     timer = _loop_timer()
@@ -486,7 +496,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{dqn.batch_size}, hidden {list(dqn.hidden)}, lr {dqn.lr}, buffer {dqn.buffer_size}, "
         f"gamma {dqn.gamma}, n_steps {dqn.n_steps}, double_dqn {dqn.double_dqn}, dueling "
         f"{dqn.dueling}, loss {dqn.loss_function}, target every {dqn.target_update_interval} "
-        f"updates, max_grad_norm {dqn.max_grad_norm}, reward_clip {dqn.reward_clip}, eps "
+        f"updates, max_grad_norm {dqn.max_grad_norm}, reward_clip {dqn.reward_clip}, reward_scale "
+        f"{dqn.reward_scale}, eps "
         f"{dqn.eps_start}->{dqn.eps_end} over {dqn.eps_frames} frames, collector "
         f"{setup.collector.backend}"
     )

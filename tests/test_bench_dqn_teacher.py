@@ -77,7 +77,7 @@ def test_the_sb3_env_gives_the_teacher_envs_states_rewards_and_resets(script):
     ours.close()
 
 
-def test_the_sb3_env_clips_rewards_as_the_teacher_does(script):
+def test_the_sb3_env_clips_or_scales_rewards_as_the_teacher_does(script):
     clipped = script.gopher_state_vec_env(2, compact_state=True, reward_clip=1.0)
     real = script.gopher_state_vec_env(2, compact_state=True)
     rng = np.random.default_rng(0)
@@ -93,6 +93,17 @@ def test_the_sb3_env_clips_rewards_as_the_teacher_does(script):
         np.testing.assert_array_equal(clipped.step_wait()[1], np.clip(reward, -1.0, 1.0))
         seen.append(reward)
     assert np.concatenate(seen).max() == 20.0
+    scaled = script.gopher_state_vec_env(2, compact_state=True, reward_scale=0.05)
+    real = script.gopher_state_vec_env(2, compact_state=True)
+    for env in (scaled, real):
+        env.seed(0)
+        env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        actions = rng.integers(0, 8, 2)
+        scaled.step_async(actions)
+        real.step_async(actions)
+        np.testing.assert_allclose(scaled.step_wait()[1], real.step_wait()[1] * 0.05)
     with pytest.raises(ValueError, match="compact_state=True"):
         script.gopher_state_vec_env(1, compact_state=False)
 
@@ -102,8 +113,11 @@ def test_sb3_gets_the_profiles_settings_and_update_ratio(script):
     setup = script.profile_setup(4 * dqn.frames_per_batch, dqn.frames_per_batch, seed=0)
     assert setup.dqn.total_frames == 4 * dqn.frames_per_batch
     assert setup.dqn.eval_every == 0 and setup.game_options["compact_state"]
-    for name in ("num_envs", "batch_size", "hidden", "lr", "gamma", "n_steps", "update_every"):
+    names = ("num_envs", "batch_size", "hidden", "lr", "gamma", "n_steps", "update_every")
+    for name in (*names, "reward_clip", "reward_scale"):
         assert getattr(setup.dqn, name) == getattr(dqn, name)
+    # The first figure's loop runs in one process; the async row is the other.
+    assert setup.collector.backend == "single"
     arguments = script.sb3_arguments(setup)
     train_freq, unit = arguments["train_freq"]
     assert unit == "step"

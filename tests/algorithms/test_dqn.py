@@ -186,6 +186,13 @@ def _make_state_env(num_envs, seed, device="cpu"):
     )
 
 
+def _make_long_state_env(num_envs, seed, device="cpu"):
+    from hybrid_torchrl.envs.atari import make_gopher_env
+
+    # Whole games: random play fills holes within a few hundred steps.
+    return make_gopher_env(num_envs, seed=seed, compact_state=True, device=device)
+
+
 def _state_teacher_config(**overrides) -> DQNConfig:
     settings = {
         "batch_size": 16,
@@ -205,6 +212,34 @@ def _state_teacher_config(**overrides) -> DQNConfig:
         "eval_episodes": 2,
     }
     return DQNConfig(**{**settings, **overrides})
+
+
+def test_the_training_loop_stores_scaled_rewards_and_scores_real_ones(tmp_path, monkeypatch):
+    pytest.importorskip("ale_py")
+    from hybrid_torchrl.algorithms.dqn import train_dqn
+
+    seen = []
+    extend = ReplayMemory.extend
+
+    def recording_extend(self, batch):
+        before = len(self)
+        extend(self, batch)
+        stored = self.buffer.storage[before : len(self)]["next", "reward"].reshape(-1)
+        seen.append((batch["next", "reward"].reshape(-1).clone(), stored.clone()))
+
+    monkeypatch.setattr(ReplayMemory, "extend", recording_extend)
+    # Random play only (learning starts after the run): what the collector gives the memory.
+    config = _state_teacher_config(
+        total_frames=1024, learning_starts=1024, reward_clip=0.0, reward_scale=0.05, eval_every=0
+    )
+    train_dqn(_make_long_state_env, config, tmp_path, progress=False)
+    real = torch.cat([batch for batch, _ in seen])
+    stored = torch.cat([kept for _, kept in seen])
+    # One-step transitions: the buffer holds the batch's rewards, in order, times 1/20, and the
+    # batch that scores and the score hook read keeps the game's 20s and 100s.
+    torch.testing.assert_close(stored, real * 0.05)
+    assert set(real.unique().tolist()) <= {0.0, 20.0, 100.0, 120.0}
+    assert real.max() >= 20.0
 
 
 def test_state_teacher_trains_checkpoints_and_resumes(tmp_path):

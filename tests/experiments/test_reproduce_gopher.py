@@ -39,12 +39,20 @@ def test_gopher_smoke_run_writes_the_report_then_skips_every_stage(gopher_smoke_
     teacher = json.loads((run / "teacher" / "config.json").read_text())
     assert teacher["obs_key"] == "state" and teacher["double_dqn"]
     rl = ExpertDataset.open(run / "data" / "rl_expert")
+    human = ExpertDataset.open(run / "data" / "human_proxy")
+    assert human.source == "human_proxy"
     assert rl.source == "rl_expert"
     assert rl.td["state"].shape[-1] == STATE_SIZE
     assert rl.td["observation"].shape[-3:] == (4, 84, 84)
     assert rl.td["teacher_action_value"].shape[-1] == 8
-    human = ExpertDataset.open(run / "data" / "human_proxy")
-    assert human.source == "human_proxy"
+    # The teacher learnt on the game's rewards divided by 20; its recorded games keep the real
+    # ones (20 a filled hole, 100 a bonked gopher, both in one step: 120). The toy teacher may
+    # score nothing: tests/algorithms/test_dqn.py checks scaled rewards in its training loop.
+    assert (teacher["reward_clip"], teacher["reward_scale"]) == (0.0, 0.05)
+    for dataset in (rl, human):
+        rewards = set(dataset.td["next", "reward"].unique().tolist())
+        assert rewards <= {0.0, 20.0, 100.0, 120.0}, rewards
+    assert max(human.td["next", "reward"].unique().tolist()) >= 20.0
 
     again = subprocess.run([*command, "--no-progress"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -7,6 +7,12 @@
 # - for that teacher: Double DQN, a dueling head and 3-step targets (parts of Rainbow), the Huber
 #   loss, and a lost carrot is terminal while it trains (DeepMind's DQN training conventions);
 #   recording and evaluation play whole games;
+# - the teacher learns on the game's rewards divided by 20, not clipped to +-1: a filled hole
+#   (20 points) is 1 and a bonked gopher (100) is 5, so the teacher values them as the score
+#   does; its Q-values are the score in units of a filled hole, and the students soften them
+#   with the paper's T = 0.1, which assumed Q-values in the score's own units (20 times these);
+# - the teacher collects in one worker process while it updates on the last batch (torchrl's
+#   MultiAsyncCollector): the env and the learner share the 2 cores instead of taking turns;
 # - every 200k frames the greedy teacher plays 16 validation games (seeds apart from the
 #   evaluation's) and the best network is kept, because DQN's greedy score swings from one
 #   stretch of training to the next;
@@ -18,6 +24,10 @@ defaults:
   - base
   - _self_
 threads: 1
+collector:
+  backend: multiprocess
+  num_workers: 1
+  sync: false
 env:
   game:
     max_episode_steps: 4500
@@ -38,6 +48,8 @@ dqn:
   hidden: [256, 256]
   obs_key: state
   loss_function: smooth_l1
+  reward_clip: 0.0
+  reward_scale: 0.05
   double_dqn: true
   dueling: true
   n_steps: 3
@@ -53,10 +65,12 @@ evaluation:
   episodes: 30
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
-  dqn.total_frames: "cpu budget: 1M frames of the compact-state MLP teacher take about 25 minutes on 2 cores"
+  dqn.total_frames: "cpu budget: 1M frames of the compact-state MLP teacher take about 15 minutes on 2 idle cores (the async collector)"
   dqn.batch_size: "cpu budget: fewer, larger updates (128 transitions per 16 frames samples each transition 8 times, as Table I's 32 per 4 frames does)"
   dqn.update_every: "128 transitions per 16 frames: Table I's replay ratio (32 per 4 frames) in fewer, larger updates"
   dqn.loss_function: "DeepMind's DQN training convention (Huber loss) for the compact-state teacher"
+  dqn.reward_clip: "off: the rewards are scaled instead (dqn.reward_scale); clipped to +-1, a filled hole (20 points) and a bonked gopher (100) are worth the same"
+  dqn.reward_scale: "1/20: Gopher's smallest reward (a filled hole, 20 points) is 1 and a bonked gopher (100) 5, the game's own ratio, where clipping makes them equal; the Q-values are the score in units of a filled hole (the paper's T = 0.1 assumes the score's own units: 20 times these)"
   dqn.eps_end: "cpu budget: scaled with the shorter training"
   dqn.eps_frames: "cpu budget: a quarter of the 1M frames of training"
   dqn.obs_key: "cpu budget: a Nature-CNN update costs tens of ms of a CPU core; the teacher sees the 121-number compact state read off the frames"

@@ -3,6 +3,11 @@ defaults:
   - cpu
   - _self_
 threads: 1
+# The tests check that the smoke chain repeats to the digit: only the single-process collector
+# does (the cpu profile's async worker hands over batches as the OS schedules it).
+collector:
+  backend: single
+  sync: true
 env:
   game:
     max_episode_steps: 300

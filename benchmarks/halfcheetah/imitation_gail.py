@@ -85,6 +85,7 @@ def train(args: argparse.Namespace) -> dict:
     from imitation.util.networks import RunningNorm
     from imitation.util.util import make_vec_env
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure as sb3_logger
     from stable_baselines3.ppo import MlpPolicy
 
     torch.set_num_threads(args.threads)
@@ -116,6 +117,9 @@ def train(args: argparse.Namespace) -> dict:
         device="cpu",
         verbose=0,
     )
+    # A logger of its own: without one, SB3's learn() makes a log folder under the system's
+    # temporary directory at every run and leaves it there.
+    learner.set_logger(sb3_logger(str(out / "sb3"), format_strings=[]))
     reward_net = BasicRewardNet(
         venv.observation_space,
         venv.action_space,

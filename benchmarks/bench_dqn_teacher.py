@@ -412,6 +412,7 @@ def sb3_arguments(setup: Setup) -> dict[str, Any]:
 def run_sb3(setup: Setup) -> RunResult:
     """One SB3 ``DQN`` run: the env, the model and ``learn``."""
     from stable_baselines3 import DQN
+    from stable_baselines3.common.logger import Logger
 
     env = gopher_state_vec_env(
         setup.dqn.num_envs,
@@ -420,6 +421,9 @@ def run_sb3(setup: Setup) -> RunResult:
         **setup.game_options,
     )
     model = DQN("MlpPolicy", env, **sb3_arguments(setup))
+    # A logger that writes nothing: without one, learn() makes an SB3-<date> folder under the
+    # system's temporary directory at every run and leaves it there.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     timer = _loop_timer()
     model.learn(total_timesteps=setup.dqn.total_frames, callback=timer)
     if model.num_timesteps != setup.dqn.total_frames:

@@ -145,7 +145,11 @@ def test_the_script_is_a_bench_benchmark():
 
 
 @pytest.mark.slow  # a fresh Python process; two tiny training runs of each, plus a warm-up
-def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys):
+def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys, monkeypatch):
+    # the script's own temporary directory, to see that SB3 leaves no log folder there
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
     batch = load_config("gopher", "cpu").dqn.frames_per_batch
     tiny = f"--frames {2 * batch} --learning-starts {batch} --warmup-frames {batch} --repeats 1"
     out = tmp_path / "out"
@@ -168,3 +172,4 @@ def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys):
     assert "profile: gopher/cpu" in markdown and "stable-baselines3" in markdown
     assert "repeat 1: training loop ours" in markdown
     assert "with the async collector" in markdown
+    assert not list(scratch.glob("SB3-*"))

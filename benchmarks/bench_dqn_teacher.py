@@ -3,7 +3,7 @@
 Figures (frames per second: agent steps at frame skip 4, summed over the envs; higher is better):
 
 - ``frames_per_s_with_updates``: the training loop of a short run of the Gopher ``cpu``
-  profile's DQN teacher, :func:`hybrid_torchrl.algorithms.dqn.train_dqn` on the 100-number
+  profile's DQN teacher, :func:`hybrid_torchrl.algorithms.dqn.train_dqn` on the 121-number
   compact ``"state"``, with the profile's gradient updates (one every ``dqn.update_every`` frames
   once ``learning_starts`` frames are in): ``train_dqn``'s own ``train/fps``, from its first
   collected step to its last update. Baseline: Stable-Baselines3's ``DQN`` on the same

@@ -130,9 +130,8 @@ class TanhNormalSampler(TensorDictModuleBase):
             if not self.log_prob:
                 # The same keys on every path: a collector allocates its batches from one call
                 # of the policy, made outside its rollout's exploration type.
-                action = tensordict.get(self._action_key)
-                limit = 1.0 - torch.finfo(action.dtype).resolution
-                tensordict.set(PREIMAGE_KEY, action.detach().clamp(-limit, limit).atanh())
+                action = tensordict.get(self._action_key).detach()
+                tensordict.set(PREIMAGE_KEY, _safe_atanh(action))
             return tensordict
         with torch.no_grad():
             params = self.actor.module[0]
@@ -256,13 +255,9 @@ def tanh_normal_log_prob(
     """
     # TransformedDistribution.log_prob: the inverse transform (torchrl's safe atanh), minus its
     # log-Jacobian summed over the event dimension, plus the base distribution's log-density.
-    if action.requires_grad:
-        preimage = safeatanh_noeps(action)
-    else:
-        # safeatanh_noeps's forward; its autograd.Function (argument binding through
-        # inspect.signature at every call) only matters when a gradient reaches the action.
-        limit = 1.0 - torch.finfo(action.dtype).resolution
-        preimage = action.clamp(-limit, limit).atanh()
+    # safeatanh_noeps's autograd.Function (argument binding through inspect.signature at every
+    # call) only matters when a gradient reaches the action; otherwise its forward alone.
+    preimage = safeatanh_noeps(action) if action.requires_grad else _safe_atanh(action)
     jacobian = _tanh_log_jacobian(preimage)
     # Normal broadcasts its parameters; Independent sums its log-density over the event dim.
     loc, scale = torch.broadcast_tensors(loc, scale)
@@ -327,3 +322,11 @@ def _tanh_log_jacobian(preimage: torch.Tensor) -> torch.Tensor:
     """``log |d tanh(u) / du|`` summed over the last dimension, as torch's ``TanhTransform``
     computes it (``2 (log 2 - u - softplus(-2u))``)."""
     return (2.0 * (_LOG_2 - preimage - torch.nn.functional.softplus(-2.0 * preimage))).sum(-1)
+
+
+def _safe_atanh(action: torch.Tensor) -> torch.Tensor:
+    r"""torchrl's ``safeatanh_noeps`` forward: ``atanh`` of the action kept inside
+    :math:`\pm(1 - \varepsilon)`, without its autograd.Function (for tensors no gradient
+    reaches)."""
+    limit = 1.0 - torch.finfo(action.dtype).resolution
+    return action.clamp(-limit, limit).atanh()

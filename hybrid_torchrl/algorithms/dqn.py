@@ -20,6 +20,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, MultiStepTransform, RewardSum
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.objectives.utils import distance_loss
 from torchrl.record.loggers import Logger
 
 from hybrid_torchrl.algorithms.common import (
@@ -39,6 +40,7 @@ __all__ = [
     "LOSS_FUNCTIONS",
     "DQNConfig",
     "ReplayMemory",
+    "TensorDQNLoss",
     "greedy_score",
     "load_dqn",
     "make_replay_buffer",
@@ -183,8 +185,8 @@ class ReplayMemory:
     ``config.reward_scale``; with ``config.n_steps > 1``
     turns the steps into n-step transitions with torchrl's ``MultiStepTransform``, which holds
     the last ``n_steps`` steps of every game until the next batch completes them; and stores
-    them in :func:`make_replay_buffer`'s buffer. Scores and datasets never pass through here:
-    they keep the real rewards.
+    them in a torchrl replay buffer of ``config.buffer_size`` transitions. Scores and datasets
+    never pass through here: they keep the real rewards.
 
     Args:
         config: the DQN config (buffer, reward clipping or scaling and n-step settings).
@@ -198,7 +200,11 @@ class ReplayMemory:
         self.keys = keys
         self.reward_clip = config.reward_clip
         self.reward_scale = config.reward_scale
-        self.buffer = make_replay_buffer(config, device)
+        # Sized per draw (sample): a buffer built with a batch size warns at every other size.
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(config.buffer_size, device=device)
+        )
+        self.batch_size = config.batch_size
         self.multi_step = (
             MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
         )
@@ -224,8 +230,112 @@ class ReplayMemory:
                 return
         self.buffer.extend(transitions.reshape(-1))
 
-    def sample(self) -> TensorDictBase:
-        return self.buffer.sample()
+    def sample(self, batches: int = 1) -> TensorDictBase:
+        """``batches`` minibatches in one draw: ``[batches, batch_size]`` (``[batch_size]`` for
+        one). Every index is drawn uniformly with replacement, as ``batches`` separate draws
+        would be; one draw spares the buffer's per-call cost on every update."""
+        if batches == 1:
+            return self.buffer.sample(batch_size=self.batch_size)
+        draw = self.buffer.sample(batch_size=batches * self.batch_size)
+        return draw.reshape(batches, self.batch_size)
+
+
+class TensorDQNLoss:
+    """torchrl's :class:`~torchrl.objectives.DQNLoss` computed on plain tensors: the same loss,
+    parameters and target parameters, without its TensorDict plumbing.
+
+    On a small MLP that plumbing (a copy of the batch, three parameter swaps, the value
+    estimator's key look-ups, the priority write) costs more than the network itself: the loss
+    reads the online network's action values straight from the Q network inside ``actor``, and
+    the target's through :func:`torch.func.functional_call` with ``loss``'s target parameters
+    (which :class:`~torchrl.objectives.HardUpdate` copies in place, so they stay current).
+
+    The value is DQNLoss's: ``distance(Q(s, a), y)`` averaged over the batch, with
+    ``y = r + gamma ** k * (1 - terminated) * Q_target(s', a')``, ``k`` the batch's
+    ``steps_to_next_obs`` (n-step transitions) or 1, and ``a'`` the online network's greedy
+    action (Double DQN) or the target's own (then ``Q_target(s', a')`` is its max).
+
+    Args:
+        loss: the DQNLoss whose parameters train (``delay_value=True``: it holds a target).
+        actor: the :class:`~torchrl.modules.QValueActor` ``loss`` was built on, an action-value
+            module (out key ``"action_value"``) followed by its ``QValueModule``.
+        obs_key: the observation the actor reads.
+        gamma: the discount (``loss``'s value estimator's).
+        loss_function: ``"l1"``, ``"l2"`` or ``"smooth_l1"`` (``loss``'s).
+        double_dqn: Double DQN targets (``loss``'s).
+    """
+
+    def __init__(
+        self,
+        loss: DQNLoss,
+        actor: QValueActor,
+        *,
+        obs_key: str,
+        gamma: float,
+        loss_function: str,
+        double_dqn: bool,
+    ) -> None:
+        values = [m for m in actor.module if list(m.out_keys) == ["action_value"]]
+        if len(values) != 1:
+            raise ValueError(
+                "TensorDQNLoss needs a QValueActor with one 'action_value' module, got "
+                f"{[list(m.out_keys) for m in actor.module]}"
+            )
+        self.net = values[0].module
+        prefix = next(name for name, module in actor.named_modules() if module is self.net)
+        target = loss.target_value_network_params.flatten_keys(".")
+        self.target_params = {
+            name[len(prefix) + 1 :]: tensor
+            for name, tensor in target.items()
+            if name.startswith(prefix + ".")
+        }
+        missing = {name for name, _ in self.net.named_parameters()} - set(self.target_params)
+        if missing:
+            raise ValueError(f"DQNLoss holds no target for {sorted(missing)}")
+        self.obs_key = obs_key
+        self.gamma = gamma
+        self.loss_function = loss_function
+        self.double_dqn = double_dqn
+
+    def batch_tensors(self, batch: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """The tensors :meth:`__call__` reads from a replay batch, in its argument order
+        (leading dims kept: index them to split a ``[batches, batch_size]`` draw)."""
+        action = batch.get("action")
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise ValueError(f"TensorDQNLoss takes action indices, got {action.dtype} actions")
+        reward = batch.get(("next", "reward"))
+        steps = batch.get("steps_to_next_obs", None)
+        discount = (
+            torch.full_like(reward, self.gamma)
+            if steps is None
+            else self.gamma ** steps.to(reward.dtype).view_as(reward)
+        )
+        not_terminated = (~batch.get(("next", "terminated"))).to(reward.dtype)
+        return (
+            batch.get(self.obs_key),
+            action,
+            batch.get(("next", self.obs_key)),
+            reward.squeeze(-1),
+            (discount * not_terminated).squeeze(-1),
+        )
+
+    def __call__(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        next_obs: torch.Tensor,
+        reward: torch.Tensor,
+        bootstrap: torch.Tensor,
+    ) -> torch.Tensor:
+        """The loss of one batch: ``bootstrap`` is ``gamma ** k * (1 - terminated)``."""
+        chosen = self.net(obs).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        with torch.no_grad():
+            next_target = torch.func.functional_call(self.net, self.target_params, (next_obs,))
+            source = self.net(next_obs) if self.double_dqn else next_target
+            next_action = source.argmax(-1, keepdim=True)
+            next_value = next_target.gather(-1, next_action).squeeze(-1)
+            target = reward + bootstrap * next_value
+        return distance_loss(chosen, target, self.loss_function).mean()
 
 
 def train_dqn(
@@ -353,7 +463,18 @@ class _DQNLoop(TrainingLoop):
         self.target_updater = HardUpdate(
             self.loss, value_network_update_interval=config.target_update_interval
         )
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=config.lr)
+        # DQNLoss's loss on plain tensors: on a small network its TensorDict plumbing costs
+        # more than the network (benchmarks/bench_dqn_teacher.py).
+        self.tensor_loss = TensorDQNLoss(
+            self.loss,
+            self.actor,
+            obs_key=config.obs_key,
+            gamma=config.gamma,
+            loss_function=config.loss_function,
+            double_dqn=config.double_dqn,
+        )
+        self.parameters = list(self.loss.parameters())
+        self.optimizer = torch.optim.Adam(self.parameters, lr=config.lr)
         self.updates = 0
         self.validation = ValidationSchedule(
             self.out_dir,
@@ -409,13 +530,16 @@ class _DQNLoop(TrainingLoop):
         self.exploration.step(frames)
         values = self.score_hook(batch)
         if self.frames_done >= config.learning_starts and len(self.memory):
-            for _ in range(max(1, frames // config.update_every)):
-                sample = self.memory.sample().to(self.device)
-                loss_value = self.loss(sample)["loss"]
+            updates = max(1, frames // config.update_every)
+            # Every update's minibatch in one draw (the buffer does not change between them).
+            draw = self.memory.sample(updates).to(self.device)
+            tensors = self.tensor_loss.batch_tensors(draw.reshape(updates, -1))
+            for update in range(updates):
+                loss_value = self.tensor_loss(*(tensor[update] for tensor in tensors))
                 self.optimizer.zero_grad()
                 loss_value.backward()
                 if config.max_grad_norm:
-                    torch.nn.utils.clip_grad_norm_(self.loss.parameters(), config.max_grad_norm)
+                    torch.nn.utils.clip_grad_norm_(self.parameters, config.max_grad_norm)
                 self.optimizer.step()
                 self.target_updater.step()
                 self.updates += 1

@@ -302,3 +302,96 @@ def test_n_step_dueling_teacher_trains_and_loads_back(tmp_path):
     )
     assert json.loads((tmp_path / "config.json").read_text())["n_steps"] == 3
     env.close()
+
+
+def _loss_pair(double_dqn: bool, dueling: bool, loss_function: str):
+    """A QValueActor on a 6-number state, torchrl's DQNLoss on it and TensorDQNLoss beside it."""
+    from torchrl.data import Categorical, Composite, Unbounded
+    from torchrl.objectives import DQNLoss
+
+    from hybrid_torchrl.algorithms.dqn import TensorDQNLoss
+    from hybrid_torchrl.modules import make_q_network
+
+    class _Specs:
+        batch_dims = 0
+        observation_spec = Composite(state=Unbounded(shape=(6,)))
+        action_spec = action_spec_unbatched = Categorical(4)
+
+    torch.manual_seed(0)
+    actor = make_q_network(_Specs(), obs_key="state", hidden=[16, 16], dueling=dueling)
+    loss = DQNLoss(actor, loss_function=loss_function, delay_value=True, double_dqn=double_dqn)
+    loss.make_value_estimator(gamma=0.9)
+    # A target that differs from the online network, so that Double DQN's choice matters.
+    for target in loss.target_value_network_params.values(True, True):
+        target.data.add_(torch.randn_like(target) * 0.5)
+    tensor_loss = TensorDQNLoss(
+        loss,
+        actor,
+        obs_key="state",
+        gamma=0.9,
+        loss_function=loss_function,
+        double_dqn=double_dqn,
+    )
+    return loss, tensor_loss
+
+
+def _replay_batch(size: int, n_step: bool) -> TensorDict:
+    terminated = torch.rand(size, 1) < 0.3
+    batch = TensorDict(
+        {
+            "state": torch.randn(size, 6),
+            "action": torch.randint(0, 4, (size,)),
+            "next": {
+                "state": torch.randn(size, 6),
+                "reward": torch.randn(size, 1) * 3,
+                "done": terminated.clone(),
+                "terminated": terminated,
+                "truncated": torch.zeros_like(terminated),
+            },
+        },
+        [size],
+    )
+    if n_step:  # MultiStepTransform's count of the steps summed into each reward
+        batch["steps_to_next_obs"] = torch.randint(1, 4, (size, 1))
+    return batch
+
+
+@pytest.mark.parametrize("double_dqn", [False, True])
+@pytest.mark.parametrize("n_step", [False, True])
+@pytest.mark.parametrize(
+    ("dueling", "loss_function"), [(False, "l2"), (True, "smooth_l1"), (False, "l1")]
+)
+def test_tensor_loss_is_torchrls_dqn_loss_value_and_gradient(
+    double_dqn, n_step, dueling, loss_function
+):
+    loss, tensor_loss = _loss_pair(double_dqn, dueling, loss_function)
+    batch = _replay_batch(64, n_step)
+    expected = loss(batch.clone())["loss"]
+    expected_grads = torch.autograd.grad(expected, list(loss.parameters()))
+    value = tensor_loss(*tensor_loss.batch_tensors(batch))
+    grads = torch.autograd.grad(value, list(loss.parameters()))
+    torch.testing.assert_close(value, expected)
+    for grad, expected_grad in zip(grads, expected_grads, strict=True):
+        torch.testing.assert_close(grad, expected_grad)
+
+
+def test_tensor_loss_follows_the_hard_update_of_the_target():
+    from torchrl.objectives import HardUpdate
+
+    loss, tensor_loss = _loss_pair(True, True, "smooth_l1")
+    batch = _replay_batch(32, True)
+    before = tensor_loss(*tensor_loss.batch_tensors(batch))
+    HardUpdate(loss, value_network_update_interval=1).step()
+    after = tensor_loss(*tensor_loss.batch_tensors(batch))
+    assert not torch.allclose(before, after)
+    torch.testing.assert_close(after, loss(batch.clone())["loss"])
+
+
+def test_memory_draws_several_minibatches_at_once():
+    memory = _memory()
+    memory.extend(_batch([[float(i) for i in range(40)]]))
+    draw = memory.sample(5)
+    assert draw.shape == torch.Size([5, 256])
+    # Each is a stored transition: the reward of step t is t.
+    torch.testing.assert_close(draw["next", "reward"].squeeze(-1), draw["observation"])
+    assert memory.sample().shape == torch.Size([256])

@@ -28,9 +28,11 @@ contenders, and each figure is the median of ``--repeats`` rounds after one warm
   probabilities).
 
 Rates are per second of wall time, or with ``--clock cpu`` per second of this process's CPU time
-(steadier while other processes load the machine). Higher is better for all. Goals: at most 10% overhead against plain PyTorch (ratio >= 0.909), and
-at least as fast as torchrl's GAILLoss (ratio >= 1). A loss that misses a goal is profiled and its
-dominant functions printed (``--profile``: always).
+(steadier while other processes load the machine). Higher is better for all. Goals: at most 10%
+overhead against plain PyTorch (ratio >= 0.909); DistillMixLoss in its default mode at least as
+fast as plain PyTorch (ratio >= 1: it runs the student once on both sources' states, the plain
+maths once per source); and at least as fast as torchrl's GAILLoss (ratio >= 1). A loss that
+misses a goal is profiled and its dominant functions printed (``--profile``: always).
 
 Usage: ``python benchmarks/bench_losses.py [--quick] [--iters 20] [--cnn-iters 1] [--repeats 25]
 [--threads 1] [--nets mlp cnn] [--profile] [--no-compile] [--clock wall|cpu]``
@@ -60,6 +62,9 @@ ALPHA_DISTILL, TEMPERATURE, ALPHA_GAIL = 0.93, 0.1, 0.5
 OBS_DIM, ACTION_DIM = 65, 2
 LR = 1e-4
 OVERHEAD_GOAL = 1 / 1.1  # at most 10% slower than plain PyTorch
+# DistillMixLoss by default: at least as fast as plain PyTorch, since it runs the student once
+# on both sources' states where the plain maths runs it once per source.
+DISTILL_DEFAULT_GOAL = 1.0
 
 
 def check_goal(name: str, ratio: float, goal: float) -> None:
@@ -334,11 +339,11 @@ def main(argv: list[str] | None = None) -> None:
             check_goal(
                 f"DistillMixLoss ({net_kind}{label}) vs plain PyTorch",
                 rates[name] / plain,
-                OVERHEAD_GOAL,
+                DISTILL_DEFAULT_GOAL if name == "loss" else OVERHEAD_GOAL,
             )
         if "loss_compiled" in rates:
             figures.append(compiled_figure(f"distill_mix_updates_per_s_{net_kind}", rates))
-        if args.profile or rates["loss"] / plain < OVERHEAD_GOAL:
+        if args.profile or rates["loss"] / plain < DISTILL_DEFAULT_GOAL:
             profile(
                 f"{count} DistillMixLoss ({net_kind}) updates", repeat_updates(steps["loss"], count)
             )

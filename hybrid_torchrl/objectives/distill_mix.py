@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
@@ -13,18 +14,32 @@ from torchrl.objectives import LossModule
 
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.objectives.common import (
+    cached_layout,
+    calls_module_directly,
     check_alpha,
     check_reduction,
+    drop_target_updater_check,
     join_keys,
     network_parameters,
     reduce,
     register_network,
     require,
+    run_network,
     source_group,
     validating,
 )
 
 _NAME = "DistillMixLoss"
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """The keys the loss reads and writes, for its current settings (see :func:`cached_layout`)."""
+
+    in_keys: tuple[tuple[str, ...], ...]
+    out_keys: tuple[str, ...]
+    observation_keys: tuple[NestedKey, ...]  # the student's inputs, read from every group
+    direct: bool  # the student is called on tensors (see common.run_network)
 
 
 class DistillMixLoss(LossModule):
@@ -153,18 +168,33 @@ class DistillMixLoss(LossModule):
             params = TensorDict.from_module(teacher_network, as_module=True).data
             self.teacher_network_params = TensorDictParams(params, no_convert=True)
         self.__dict__["teacher_network"] = teacher_network
+        drop_target_updater_check(self)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    @property
-    def in_keys(self) -> list[NestedKey]:
+    def _layout(self) -> _Layout:
+        keys = self.tensor_keys
+        state = (
+            keys.rl_expert,
+            keys.human,
+            keys.action,
+            keys.teacher_action_value,
+            keys.logits,
+            tuple(self.student_network.in_keys),
+            tuple(self.student_network.out_keys_source),
+            self.teacher_network is None,
+            self.alpha,
+        )
+        return cached_layout(self, state, self._build_layout)
+
+    def _build_layout(self) -> _Layout:
         keys = self.tensor_keys
         observation_keys = list(self.student_network.in_keys)
         rl_keys = list(observation_keys)
         if self.teacher_network is None:
             rl_keys.append(keys.teacher_action_value)
-        return [
+        in_keys = [
             *((join_keys(keys.rl_expert, k) for k in rl_keys) if self.alpha > 0 else ()),
             *(
                 (join_keys(keys.human, k) for k in [*observation_keys, keys.action])
@@ -172,11 +202,7 @@ class DistillMixLoss(LossModule):
                 else ()
             ),
         ]
-
-    @property
-    def out_keys(self) -> list[str]:
-        """The output keys for an input holding the groups of :attr:`in_keys`."""
-        return [
+        out_keys = [
             "loss_distill",
             "loss_imitation",
             *(("ce_distill",) if self.alpha > 0 else ()),
@@ -185,36 +211,66 @@ class DistillMixLoss(LossModule):
             *(("teacher_agreement",) if self.alpha > 0 else ()),
             "entropy",
         ]
+        return _Layout(
+            in_keys=tuple(in_keys),
+            out_keys=tuple(out_keys),
+            observation_keys=tuple(observation_keys),
+            direct=calls_module_directly(self.student_network, keys.logits),
+        )
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return list(self._layout().in_keys)
+
+    @property
+    def out_keys(self) -> list[str]:
+        """The output keys for an input holding the groups of :attr:`in_keys`."""
+        return list(self._layout().out_keys)
 
     def _student_logits(
         self, groups: dict[NestedKey, TensorDictBase], validate: bool
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """The student's logits on all states, and per group, from one forward pass."""
-        in_keys = self.student_network.in_keys
-        values = {key: [] for key in in_keys}
-        for name, group in groups.items():
-            for key in in_keys:
-                if validate:
-                    values[key].append(require(group, key, group_name=name, loss_name=_NAME))
-                else:
-                    values[key].append(group.get(key))
+    ) -> tuple[torch.Tensor, list[int]]:
+        """The student's logits on all states, ``[sum(sizes), n_actions]``, from one forward
+        pass, and the groups' batch sizes ``sizes``, in the order of ``groups``."""
+        layout = self._layout()
+        if validate:
+            columns = [
+                [
+                    require(group, key, group_name=name, loss_name=_NAME)
+                    for name, group in groups.items()
+                ]
+                for key in layout.observation_keys
+            ]
+        else:
+            columns = [
+                [group.get(key) for group in groups.values()] for key in layout.observation_keys
+            ]
         sizes = [group.batch_size[0] for group in groups.values()]
-        states = TensorDict(batch_size=[sum(sizes)])
-        for key in in_keys:
-            states.set(key, torch.cat(values[key]))
-        with network_parameters(self, "student_network"):
-            out = self.student_network(states)
+        batch = sum(sizes)
         key = self.tensor_keys.logits
-        if not validate:
-            logits = out.get(key)
-            return logits, list(logits.split(sizes))
-        logits = require(out, key, group_name="student output", loss_name=_NAME)
-        if logits.ndim != 2 or logits.shape[0] != sum(sizes):
+        with network_parameters(self, "student_network"):
+            logits = run_network(
+                self.student_network,
+                layout.observation_keys,
+                [torch.cat(column) for column in columns],
+                batch,
+                key,
+                direct=layout.direct,
+                validate=validate,
+                output_name="student output",
+                loss_name=_NAME,
+            )
+        if validate and (
+            not isinstance(logits, torch.Tensor) or logits.ndim != 2 or logits.shape[0] != batch
+        ):
+            shape = (
+                tuple(logits.shape) if isinstance(logits, torch.Tensor) else type(logits).__name__
+            )
             raise ValueError(
                 f"{_NAME}: the student's {key!r} must have shape "
-                f"[B, n_actions] with B={sum(sizes)}, got {tuple(logits.shape)}"
+                f"[B, n_actions] with B={batch}, got {shape}"
             )
-        return logits, list(logits.split(sizes))
+        return logits, sizes
 
     def _teacher_values(
         self, group: TensorDictBase, n_actions: int, validate: bool
@@ -250,12 +306,14 @@ class DistillMixLoss(LossModule):
             return action.argmax(-1)  # one-hot
         if action.shape in ((batch,), (batch, 1)) and not action.is_floating_point():
             action = action.reshape(batch).long()
-            # Reading the indices syncs with the device: a validation step only.
-            if validate and (action.min() < 0 or action.max() >= n_actions):
-                raise ValueError(
-                    f"{_NAME}: human {key!r} indices must lie in [0, {n_actions}), got values "
-                    f"in [{int(action.min())}, {int(action.max())}]"
-                )
+            if validate:
+                # Reading the indices syncs with the device: a validation step only.
+                low, high = (int(v) for v in torch.aminmax(action))
+                if low < 0 or high >= n_actions:
+                    raise ValueError(
+                        f"{_NAME}: human {key!r} indices must lie in [0, {n_actions}), got "
+                        f"values in [{low}, {high}]"
+                    )
             return action
         raise ValueError(
             f"{_NAME}: human {key!r} must be integer indices of shape [B] or [B, 1] or one-hot "
@@ -283,32 +341,43 @@ class DistillMixLoss(LossModule):
             for k, g in ((keys.rl_expert, rl_group), (keys.human, human_group))
             if g is not None
         }
-        all_logits, per_group = self._student_logits(groups, validate)
-        by_group = dict(zip(groups, per_group, strict=True))
+        all_logits, sizes = self._student_logits(groups, validate)
+        n_actions = all_logits.shape[-1]
+        # log pi(a|s) of every state at once, [B_rl + B_human, n_actions]; both cross-entropies
+        # and the diagnostics read it, so the softmax runs once per update.
+        log_pi = torch.log_softmax(all_logits, dim=-1)
+        log_pi_by_group = dict(zip(groups, log_pi.split(sizes), strict=True))
+        greedy_by_group = dict(zip(groups, log_pi.detach().argmax(-1).split(sizes), strict=True))
 
         if rl_group is not None:
-            logits = by_group[keys.rl_expert]
-            values = self._teacher_values(rl_group, logits.shape[-1], validate)
-            ce = fn.soft_cross_entropy(logits, fn.temperature_softmax(values, self.temperature))
-            out["loss_distill"] = self.alpha * reduce(ce, self.reduction)
-            out["ce_distill"] = ce.detach().mean()
+            values = self._teacher_values(rl_group, n_actions, validate)
+            teacher = fn.temperature_softmax(values, self.temperature)
+            ce = -(teacher * log_pi_by_group[keys.rl_expert]).sum(-1)  # [B_rl]
+            ce_mean = ce.mean()
+            loss = ce_mean if self.reduction == "mean" else reduce(ce, self.reduction)
+            out["loss_distill"] = self.alpha * loss
+            out["ce_distill"] = ce_mean.detach()
             # softmax keeps the order of the values: their argmax is the softened policy's
-            agree = logits.detach().argmax(-1) == values.argmax(-1)
+            agree = greedy_by_group[keys.rl_expert] == values.argmax(-1)
             out["teacher_agreement"] = agree.to(values.dtype).mean()
 
         if human_group is not None:
-            logits = by_group[keys.human]
-            actions = self._human_actions(human_group, logits.shape[-1], validate)
-            ce = fn.hard_cross_entropy(logits, actions)
-            out["loss_imitation"] = (1 - self.alpha) * reduce(ce, self.reduction)
-            out["ce_imitation"] = ce.detach().mean()
-            hit = logits.detach().argmax(-1) == actions
-            out["human_accuracy"] = hit.to(logits.dtype).mean()
+            actions = self._human_actions(human_group, n_actions, validate)
+            log_pi_human = log_pi_by_group[keys.human]
+            ce = F.nll_loss(log_pi_human, actions, reduction="none")  # -log pi(a_h|s), [B_human]
+            ce_mean = ce.mean()
+            loss = ce_mean if self.reduction == "mean" else reduce(ce, self.reduction)
+            out["loss_imitation"] = (1 - self.alpha) * loss
+            out["ce_imitation"] = ce_mean.detach()
+            hit = greedy_by_group[keys.human] == actions
+            out["human_accuracy"] = hit.to(log_pi.dtype).mean()
 
         zero = all_logits.new_zeros(())
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
         # keys always exist for loggers and for torchrl's sum over "loss*" entries.
         out.setdefault("loss_distill", zero)
         out.setdefault("loss_imitation", zero)
-        out["entropy"] = fn.categorical_entropy(all_logits.detach()).mean()
+
+        log_pi = log_pi.detach()
+        out["entropy"] = -(log_pi.exp() * log_pi).sum(-1).mean()
         return TensorDict(out, batch_size=[])

@@ -9,21 +9,23 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey
 from torch.compiler import is_compiling
-from torch.nn.modules import module as _torch_module
 from torchrl.objectives import LossModule
-from torchrl.objectives import common as _torchrl_loss_common
 
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.objectives.common import (
+    cached_layout,
+    calls_module_directly,
     check_alpha,
     check_reduction,
+    drop_target_updater_check,
     join_keys,
     network_parameters,
     reduce,
     register_network,
     require,
+    run_network,
     source_group,
     validating,
 )
@@ -34,13 +36,8 @@ _ROLES = ("policy", "rl_expert", "human")
 
 @dataclass(frozen=True)
 class _Plan:
-    """What ``forward`` reads and writes, derived once from the loss's settings.
-
-    ``state`` is what it was derived from (the configurable keys, the network's keys, ``alpha``,
-    ``use_grad_penalty``): a plan is rebuilt whenever that changes, so :meth:`set_keys` (or
-    setting a key or ``alpha`` by hand) takes effect on the next call, while an unchanged loss
-    compares one tuple per call instead of deriving its keys again (``in_keys`` is also read by
-    :func:`~tensordict.nn.dispatch` on every call).
+    """What ``forward`` reads and writes, derived from the loss's settings by
+    :func:`~hybrid_torchrl.objectives.common.cached_layout` (rebuilt when they change).
 
     ``sources``: ``(role, group key, weight)`` per source, in the order the pairs are laid out.
     ``entries``: the network's input keys, read from every group. ``direct``: whether the network
@@ -48,75 +45,12 @@ class _Plan:
     then calls on the concatenated tensors themselves (see ``MixedGAILLoss._discriminate``).
     """
 
-    state: tuple
     sources: tuple[tuple[str, NestedKey, float], ...]
     entries: tuple[NestedKey, ...]
     logits_key: NestedKey
     direct: bool
     in_keys: tuple[tuple[str, ...], ...]
     out_keys: tuple[str, ...]
-
-
-def _direct_call(network: TensorDictModule, logits_key: NestedKey) -> bool:
-    """Whether calling ``network.module(*tensors)`` is all that ``network(tensordict)`` does.
-
-    True for a :class:`~tensordict.nn.TensorDictModule` (or a subclass that keeps its
-    ``forward``, such as torchrl's ``ValueOperator``) that passes its inputs positionally to
-    ``module`` and writes one output, the logits. Module hooks are checked on every call
-    (:func:`_has_hooks`), since they can be added at any time.
-    """
-    cls = type(network)
-    return (
-        isinstance(network, TensorDictModule)
-        and cls.forward is TensorDictModule.forward
-        and cls._call_module is TensorDictModule._call_module
-        and cls.__call__ is torch.nn.Module.__call__
-        and getattr(network, "_kwargs", None) is None
-        and getattr(network, "method", None) is None
-        and not getattr(network, "method_kwargs", None)
-        and list(network.out_keys_source) == [unravel_key(logits_key)]
-    )
-
-
-# torch's registries of global module hooks (torch.nn.modules.module.register_module_*_hook),
-# dicts filled in place; an empty stand-in where a torch version names them differently.
-_GLOBAL_HOOKS = tuple(
-    getattr(_torch_module, name, {})
-    for name in (
-        "_global_forward_hooks",
-        "_global_forward_pre_hooks",
-        "_global_backward_hooks",
-        "_global_backward_pre_hooks",
-    )
-)
-
-
-def _has_hooks(network: torch.nn.Module) -> bool:
-    """Whether calling ``network`` would run hooks (its own or global ones) beside ``forward``."""
-    return bool(
-        network._forward_hooks
-        or network._forward_pre_hooks
-        or network._backward_hooks
-        or network._backward_pre_hooks
-        or any(_GLOBAL_HOOKS)
-    )
-
-
-def _drop_target_updater_check(loss: LossModule) -> None:
-    """Removes the forward pre-hook by which every torchrl loss warns, on each call, about target
-    networks that no target-network updater was attached to.
-
-    This loss has no target network (neither layout of :func:`register_network` creates one:
-    every network is marked as needing no updater), so the check can never warn; as any
-    pre-hook, though, it sends every call through the slow path of
-    :meth:`torch.nn.Module.__call__`. A loss with a network that awaits an updater keeps it.
-    """
-    check = getattr(_torchrl_loss_common, "_updater_check_forward_prehook", None)
-    if check is None or not all(loss._has_update_associated.values()):
-        return
-    for handle, hook in list(loss._forward_pre_hooks.items()):
-        if hook is check:
-            del loss._forward_pre_hooks[handle]
 
 
 @dataclass
@@ -350,8 +284,7 @@ class MixedGAILLoss(LossModule):
             self, discriminator_network, "discriminator_network", functional=functional
         )
         self._layouts: dict[tuple, _PairLayout] = {}
-        self._plan: _Plan | None = None
-        _drop_target_updater_check(self)
+        drop_target_updater_check(self)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -371,21 +304,22 @@ class MixedGAILLoss(LossModule):
             self.alpha,
             self.use_grad_penalty,
         )
-        plan = self._plan
-        if plan is not None and plan.state == state:
-            return plan
+        return cached_layout(self, state, self._build_plan)
+
+    def _build_plan(self) -> _Plan:
+        keys = self.tensor_keys
+        network = self.discriminator_network
         weights = {"policy": 1.0, "rl_expert": self.alpha, "human": 1 - self.alpha}
         # The sources a keyword call passes: a weight-0 source is left out (a TensorDict input
         # may still hold it, and then its pairs and diagnostics are computed all the same).
         used = [role for role in _ROLES if weights[role] > 0 or role == "policy"]
         pair = (keys.observation, keys.action)
         out_keys = ["loss_discriminator", *(["loss_gp"] if self.use_grad_penalty else [])]
-        plan = _Plan(
-            state=state,
+        return _Plan(
             sources=tuple((role, getattr(keys, role), weights[role]) for role in _ROLES),
             entries=tuple(network.in_keys),
             logits_key=keys.d_logits,
-            direct=_direct_call(network, keys.d_logits),
+            direct=calls_module_directly(network, keys.d_logits),
             in_keys=tuple(join_keys(getattr(keys, role), key) for role in used for key in pair),
             out_keys=(
                 *out_keys,
@@ -395,10 +329,6 @@ class MixedGAILLoss(LossModule):
                 "disc_entropy",
             ),
         )
-        if not is_compiling():
-            # Traced as constants under torch.compile, where a cache would be a side effect.
-            self._plan = plan
-        return plan
 
     @property
     def in_keys(self) -> list[tuple[str, ...]]:
@@ -440,48 +370,22 @@ class MixedGAILLoss(LossModule):
     def _discriminate(
         self, plan: _Plan, tensors: list[torch.Tensor], batch: int, validate: bool
     ) -> torch.Tensor:
-        """The discriminator's logits ``[B]`` on the concatenated input tensors.
-
-        A plain TensorDictModule (``plan.direct``) would read these tensors back from a
-        TensorDict built for it, call its module on them and write the logits into a new
-        TensorDict. With no hooks to run around it, the loss calls the module on the tensors
-        itself: the same call of the same module, without the two TensorDicts and the key
-        handling. Any other network (a TensorDictSequential, a subclass with its own
-        ``forward``, a module with hooks) is called on a TensorDict of the pairs as before.
+        """The discriminator's logits ``[B]`` on the concatenated input tensors (called directly
+        where it is a plain TensorDictModule: see :func:`~hybrid_torchrl.objectives.common.run_network`).
         """
-        network = self.discriminator_network
-        params = self.discriminator_network_params  # None unless functional
-        if params is None:
-            logits = self._run_network(plan, network, tensors, batch, validate)
-        else:
-            with params.to_module(network):
-                logits = self._run_network(plan, network, tensors, batch, validate)
+        with network_parameters(self, "discriminator_network"):
+            logits = run_network(
+                self.discriminator_network,
+                plan.entries,
+                tensors,
+                batch,
+                plan.logits_key,
+                direct=plan.direct,
+                validate=validate,
+                output_name="discriminator output",
+                loss_name=_NAME,
+            )
         return self._checked_logits(logits, batch, validate)
-
-    @staticmethod
-    def _run_network(
-        plan: _Plan,
-        network: TensorDictModule,
-        tensors: list[torch.Tensor],
-        batch: int,
-        validate: bool,
-    ) -> torch.Tensor:
-        if plan.direct and not _has_hooks(network):
-            logits = network.module(*tensors)
-            if not isinstance(logits, torch.Tensor):
-                # What the TensorDictModule would write at its one output key.
-                if isinstance(logits, tuple) and len(logits) == 1:
-                    logits = logits[0]
-                elif isinstance(logits, dict | TensorDictBase):
-                    logits = logits.get(network.out_keys_source[0], logits)
-            return logits
-        pairs = TensorDict(batch_size=[batch])
-        for entry, tensor in zip(plan.entries, tensors, strict=True):
-            pairs.set(entry, tensor)
-        out = network(pairs)
-        if validate:
-            return require(out, plan.logits_key, group_name="discriminator output", loss_name=_NAME)
-        return out.get(plan.logits_key)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

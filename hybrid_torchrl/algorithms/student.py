@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from hybrid_torchrl.algorithms.common import load_trained, trained_run, write_config
 from hybrid_torchrl.algorithms.loop import CHECKPOINT_FILE
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.modules import CNN_LAYOUTS, STUDENT_HEADS, make_student
+from hybrid_torchrl.modules import CNN_LAYOUTS, STUDENT_HEADS, FactoredPolicyNet, make_student
 from hybrid_torchrl.objectives import DistillMixLoss
 from hybrid_torchrl.objectives import functional as fn
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
@@ -244,18 +244,26 @@ def load_student(
         out_dir: the folder :func:`train_student` wrote.
         config: the training config; defaults to ``out_dir/config.json``.
         device: where the student goes.
-        rest_action: the game's rest (no-op) action, as it was in training: a student with
-            ``head="factored"`` needs it.
+        rest_action: the game's rest (no-op) action, as it was in training. A student with
+            ``head="factored"`` needs it; by default it is the one saved with its weights.
 
     Raises:
         FileNotFoundError: ``student.pt`` (or ``config.json``) is missing.
-        ValueError: the env's specs do not fit the saved student.
+        ValueError: the env's specs do not fit the saved student, or ``rest_action`` differs
+            from the one it was trained with.
     """
     weights, config = trained_run(
         out_dir, STUDENT_FILE, StudentConfig, config, trainer="train_student"
     )
     obs_shape = tuple(env.observation_spec[config.obs_key].shape[env.batch_dims :])
     n_actions = int(env.action_spec.space.n)
+    if config.head == "factored" and rest_action is None:
+        rest_action = FactoredPolicyNet.saved_rest_action(torch.load(weights, weights_only=True))
+        if rest_action is None:
+            raise ValueError(
+                f"the factored student in {weights} was saved without its rest action; pass "
+                "rest_action= (the game's rest or no-op action it was trained with)"
+            )
     student = _build_student(obs_shape, n_actions, config, rest_action)
     fits = f"an env with {config.obs_key!r} of shape {obs_shape} and {n_actions} actions"
     return load_trained(student, weights, device, fits=fits)

@@ -3,7 +3,7 @@ discriminator, their vector torsos built on torchrl's MLP."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -310,6 +310,42 @@ class FactoredPolicyNet(nn.Module):
         self.obs_shape = obs_shape
         self.n_actions = n_actions
         self.rest_action = int(rest_action)
+        # Saved with the weights, so that a trained student can be rebuilt from its file alone
+        # (see saved_rest_action); forward reads the Python int.
+        self.register_buffer("rest_index", torch.tensor(self.rest_action))
+
+    @staticmethod
+    def saved_rest_action(state_dict: Mapping[str, torch.Tensor]) -> int | None:
+        """The ``rest_action`` a saved factored network was built with (``None`` when the state
+        dict holds no factored network, or one saved before the index was kept with it)."""
+        for key, value in state_dict.items():
+            if key == "rest_index" or key.endswith(".rest_index"):
+                return int(value)
+        return None
+
+    def _load_from_state_dict(
+        self,
+        state_dict: dict,
+        prefix: str,
+        local_metadata: dict,
+        strict: bool,
+        missing_keys: list[str],
+        unexpected_keys: list[str],
+        error_msgs: list[str],
+    ) -> None:
+        key = prefix + "rest_index"
+        if key not in state_dict:
+            # weights saved before the index was kept with them: the built one stands
+            state_dict[key] = self.rest_index.clone()
+        elif int(state_dict[key]) != self.rest_action:
+            # reported by load_state_dict with its own mismatches
+            error_msgs.append(
+                f"the weights were trained with rest_action={int(state_dict[key])}, but this "
+                f"network was built with rest_action={self.rest_action}"
+            )
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         rest_logit = self.timing(observation)  # [*B, 1]

@@ -128,7 +128,7 @@ def test_load_student_reports_missing_and_mismatched_weights(datasets, tmp_path:
         load_student(_env(obs_dim=9), tmp_path)
 
 
-def test_a_factored_student_trains_on_frames_and_loads_back_with_its_rest_action(
+def test_a_factored_student_trains_on_frames_and_loads_back_with_its_saved_rest_action(
     tmp_path: Path,
 ) -> None:
     from tests.modules.test_networks import REST, _toy_rule
@@ -163,8 +163,21 @@ def test_a_factored_student_trains_on_frames_and_loads_back_with_its_rest_action
         {"observation": Unbounded(shape=(3, 10, 10), dtype=torch.uint8)},
         Categorical(9, shape=()),
     )
-    loaded = load_student(env, out, rest_action=REST)
-    for name, value in student.state_dict().items():
-        assert torch.equal(loaded.state_dict()[name], value)
-    with pytest.raises(ValueError, match="needs the game's rest action"):
+    # the rest action is saved with the weights: given or not, the same student comes back
+    for loaded in (load_student(env, out, rest_action=REST), load_student(env, out)):
+        assert loaded.module.rest_action == REST
+        for name, value in student.state_dict().items():
+            assert torch.equal(loaded.state_dict()[name], value)
+    other = (REST + 1) % 9
+    with pytest.raises(
+        ValueError, match=f"trained with rest_action={REST}.*built with rest_action={other}"
+    ):
+        load_student(env, out, rest_action=other)
+    # weights saved before the index was kept with them load with the one given, and not without
+    weights = torch.load(out / "student.pt", weights_only=True)
+    torch.save(
+        {k: v for k, v in weights.items() if not k.endswith("rest_index")}, out / "student.pt"
+    )
+    assert load_student(env, out, rest_action=REST).module.rest_action == REST
+    with pytest.raises(ValueError, match="saved without its rest action; pass rest_action="):
         load_student(env, out)

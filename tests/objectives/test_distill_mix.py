@@ -1,8 +1,6 @@
 from __future__ import annotations
 
-import copy
 import math
-from unittest import mock
 
 import pytest
 import torch
@@ -10,6 +8,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from hybrid_torchrl.objectives import DistillMixLoss
+from tests.objectives.network_calls import check_direct_call_matches_tensordict_call
 
 N_ACTIONS = 9
 OBS = 6
@@ -236,45 +235,19 @@ def test_training_fits_the_mixture():
     assert out["human_accuracy"] > 0.9 and out["teacher_agreement"] > 0.9
 
 
-class _OwnForward(TensorDictModule):
-    def forward(self, tensordict, *args, **kwargs):
-        return super().forward(tensordict, *args, **kwargs)
-
-
 @pytest.mark.parametrize("functional", [False, True])
 def test_tensor_call_of_the_student_matches_its_tensordict_call(functional):
     """The loss calls a plain TensorDictModule's module on the tensors itself; a subclass with its
     own forward, or a module with hooks, goes through the TensorDictModule: same values and
     gradients, and the hooks run."""
     torch.manual_seed(3)
-    net = torch.nn.Sequential(torch.nn.Linear(OBS, 16), torch.nn.Tanh(), torch.nn.Linear(16, 9))
-    data = batch()
-    keys = (["observation"], ["logits"])
-    variants = {
-        "direct": TensorDictModule(copy.deepcopy(net), *keys),
-        "own_forward": _OwnForward(copy.deepcopy(net), *keys),
-        "hooked": TensorDictModule(copy.deepcopy(net), *keys),
-    }
-    calls = []
-    variants["hooked"].register_forward_hook(lambda module, args, out: calls.append(out))
-    results = {}
-    for name, module in variants.items():
-        loss = DistillMixLoss(module, alpha=0.6, functional=functional)
-        out = loss(data)
-        (out["loss_distill"] + out["loss_imitation"]).backward()
-        results[name] = (out, [p.grad for p in loss.parameters()])
-    assert len(calls) == 1 and "logits" in calls[0].keys()
-    # The plain module is called on the tensors: its TensorDict path never runs.
-    direct = DistillMixLoss(TensorDictModule(copy.deepcopy(net), *keys), functional=functional)
-    with mock.patch.object(TensorDictModule, "_write_to_tensordict", side_effect=AssertionError):
-        direct(data)
-    reference, reference_grads = results["direct"]
-    for name, (out, grads) in results.items():
-        assert set(out.keys()) == set(reference.keys()), name
-        for key in reference.keys():
-            torch.testing.assert_close(out[key], reference[key], msg=f"{name}: {key}")
-        for got, expected in zip(grads, reference_grads, strict=True):
-            torch.testing.assert_close(got, expected, msg=name)
+    check_direct_call_matches_tensordict_call(
+        torch.nn.Sequential(torch.nn.Linear(OBS, 16), torch.nn.Tanh(), torch.nn.Linear(16, 9)),
+        (["observation"], ["logits"]),
+        lambda module: DistillMixLoss(module, alpha=0.6, functional=functional),
+        batch(),
+        lambda out: out["loss_distill"] + out["loss_imitation"],
+    )
 
 
 def test_no_target_network_check_runs_on_every_call():

@@ -1,8 +1,6 @@
 from __future__ import annotations
 
-import copy
 import math
-from unittest import mock
 
 import pytest
 import torch
@@ -12,6 +10,7 @@ from torchrl.objectives import GAILLoss
 
 from hybrid_torchrl.objectives import MixedGAILLoss
 from hybrid_torchrl.trainers.hooks import DiscriminatorAccuracyHook
+from tests.objectives.network_calls import check_direct_call_matches_tensordict_call
 
 OBS, ACT = 5, 2
 
@@ -268,57 +267,19 @@ def test_settings_changed_between_calls_take_effect():
     )
 
 
-class _TupleOut(torch.nn.Module):
-    def __init__(self, net: torch.nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor]:
-        return (self.net(observation, action),)
-
-
-class _OwnForward(TensorDictModule):
-    def forward(self, tensordict, *args, **kwargs):
-        return super().forward(tensordict, *args, **kwargs)
-
-
 @pytest.mark.parametrize("functional", [False, True])
 def test_tensor_call_of_the_network_matches_its_tensordict_call(functional):
     """The loss calls a plain TensorDictModule's module on the tensors itself; a subclass with its
     own forward, or a module with hooks, goes through the TensorDictModule: same values,
     gradients, and the hooks run."""
     torch.manual_seed(5)
-    net = PairNet()
-    data = batch()
-    keys = (["observation", "action"], ["d_logits"])
-    variants = {
-        "direct": TensorDictModule(copy.deepcopy(net), *keys),
-        "tuple": TensorDictModule(_TupleOut(copy.deepcopy(net)), *keys),
-        "own_forward": _OwnForward(copy.deepcopy(net), *keys),
-        "hooked": TensorDictModule(copy.deepcopy(net), *keys),
-    }
-    calls = []
-    variants["hooked"].register_forward_hook(lambda module, args, out: calls.append(out))
-    results = {}
-    for name, module in variants.items():
-        loss = MixedGAILLoss(module, alpha=0.3, entropy_coef=1e-2, functional=functional)
-        out = loss(data)
-        out["loss_discriminator"].backward()
-        grads = [p.grad for p in loss.parameters()]
-        results[name] = (out, grads)
-    assert len(calls) == 1
-    # The plain module is called on the tensors: its TensorDict path never runs.
-    direct = MixedGAILLoss(TensorDictModule(copy.deepcopy(net), *keys), functional=functional)
-    with mock.patch.object(TensorDictModule, "_write_to_tensordict", side_effect=AssertionError):
-        direct(data)
-    assert "d_logits" in calls[0].keys()
-    reference, reference_grads = results["direct"]
-    for name, (out, grads) in results.items():
-        assert set(out.keys()) == set(reference.keys()), name
-        for key in reference.keys():
-            torch.testing.assert_close(out[key], reference[key], msg=f"{name}: {key}")
-        for got, expected in zip(grads, reference_grads, strict=True):
-            torch.testing.assert_close(got, expected, msg=name)
+    check_direct_call_matches_tensordict_call(
+        PairNet(),
+        (["observation", "action"], ["d_logits"]),
+        lambda module: MixedGAILLoss(module, alpha=0.3, entropy_coef=1e-2, functional=functional),
+        batch(),
+        lambda out: out["loss_discriminator"],
+    )
 
 
 @pytest.mark.parametrize("functional", [False, True])

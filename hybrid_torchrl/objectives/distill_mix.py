@@ -359,7 +359,7 @@ class DistillMixLoss(LossModule):
             out["ce_distill"] = ce_mean.detach()
             # softmax keeps the order of the values: their argmax is the softened policy's
             agree = greedy_by_group[keys.rl_expert] == values.argmax(-1)
-            out["teacher_agreement"] = agree.to(values.dtype).mean()
+            out["teacher_agreement"] = agree.count_nonzero() / agree.numel()
 
         if human_group is not None:
             actions = self._human_actions(human_group, n_actions, validate)
@@ -370,7 +370,7 @@ class DistillMixLoss(LossModule):
             out["loss_imitation"] = (1 - self.alpha) * loss
             out["ce_imitation"] = ce_mean.detach()
             hit = greedy_by_group[keys.human] == actions
-            out["human_accuracy"] = hit.to(log_pi.dtype).mean()
+            out["human_accuracy"] = hit.count_nonzero() / hit.numel()
 
         zero = all_logits.new_zeros(())
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
@@ -378,6 +378,7 @@ class DistillMixLoss(LossModule):
         out.setdefault("loss_distill", zero)
         out.setdefault("loss_imitation", zero)
 
+        # the mean over states of -sum_a pi log pi, as one sum over states and actions
         log_pi = log_pi.detach()
-        out["entropy"] = -(log_pi.exp() * log_pi).sum(-1).mean()
+        out["entropy"] = -(log_pi.exp() * log_pi).sum() / log_pi.shape[0]
         return TensorDict(out, batch_size=[])

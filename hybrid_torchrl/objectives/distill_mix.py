@@ -372,11 +372,11 @@ class DistillMixLoss(LossModule):
             hit = greedy_by_group[keys.human] == actions
             out["human_accuracy"] = hit.count_nonzero() / hit.numel()
 
-        zero = all_logits.new_zeros(())
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
         # keys always exist for loggers and for torchrl's sum over "loss*" entries.
-        out.setdefault("loss_distill", zero)
-        out.setdefault("loss_imitation", zero)
+        for key in ("loss_distill", "loss_imitation"):
+            if key not in out:
+                out[key] = all_logits.new_zeros(())
 
         # the mean over states of -sum_a pi log pi, as one sum over states and actions
         log_pi = log_pi.detach()

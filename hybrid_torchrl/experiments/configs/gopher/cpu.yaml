@@ -11,6 +11,8 @@
 #   (20 points) is 1 and a bonked gopher (100) is 5, so the teacher values them as the score
 #   does; its Q-values are the score in units of a filled hole, and the students soften them
 #   with the paper's T = 0.1, which assumed Q-values in the score's own units (20 times these);
+# - the teacher trains on 3M frames (the paper: 10M), not fewer: its greedy validation score
+#   was still rising steeply at 1M;
 # - the teacher collects in one worker process while it updates on the last batch (torchrl's
 #   MultiAsyncCollector): the env and the learner share the 2 cores instead of taking turns;
 # - every 200k frames the greedy teacher plays 16 validation games (seeds apart from the
@@ -35,7 +37,7 @@ env:
   teacher_game:
     terminal_on_life_loss: true
 dqn:
-  total_frames: 1000000
+  total_frames: 3000000
   batch_size: 128
   update_every: 16
   buffer_size: 1000000
@@ -65,14 +67,14 @@ evaluation:
   episodes: 30
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
-  dqn.total_frames: "cpu budget: 1M frames of the compact-state MLP teacher take about 15 minutes on 2 idle cores (the async collector)"
+  dqn.total_frames: "cpu budget: 3M frames of the compact-state MLP teacher, with the updates on plain tensors and the async collector; at 1M frames its greedy score was still rising"
   dqn.batch_size: "cpu budget: fewer, larger updates (128 transitions per 16 frames samples each transition 8 times, as Table I's 32 per 4 frames does)"
   dqn.update_every: "128 transitions per 16 frames: Table I's replay ratio (32 per 4 frames) in fewer, larger updates"
   dqn.loss_function: "DeepMind's DQN training convention (Huber loss) for the compact-state teacher"
   dqn.reward_clip: "off: the rewards are scaled instead (dqn.reward_scale); clipped to +-1, a filled hole (20 points) and a bonked gopher (100) are worth the same"
   dqn.reward_scale: "1/20: Gopher's smallest reward (a filled hole, 20 points) is 1 and a bonked gopher (100) 5, the game's own ratio, where clipping makes them equal; the Q-values are the score in units of a filled hole (the paper's T = 0.1 assumes the score's own units: 20 times these)"
   dqn.eps_end: "cpu budget: scaled with the shorter training"
-  dqn.eps_frames: "cpu budget: a quarter of the 1M frames of training"
+  dqn.eps_frames: "cpu budget: annealed over the first 250k of the 3M frames of training, then 2% exploration"
   dqn.obs_key: "cpu budget: a Nature-CNN update costs tens of ms of a CPU core; the teacher sees the 121-number compact state read off the frames"
   dqn.double_dqn: "Double DQN (van Hasselt et al., 2016) for the compact-state teacher"
   dqn.dueling: "a dueling head (Wang et al., 2016), one of Rainbow's parts (Hessel et al., 2018), for the compact-state teacher"

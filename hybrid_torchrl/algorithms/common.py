@@ -20,6 +20,7 @@ __all__ = [
     "append_transforms",
     "check_continuous_env",
     "config_from_dict",
+    "fused_adam",
     "load_trained",
     "read_config",
     "trained_run",
@@ -180,3 +181,21 @@ def with_training_transforms(env: EnvBase, *, init_tracker: bool) -> EnvBase:
     if init_tracker and _IS_INIT_KEY not in keys:
         needed.append(InitTracker())
     return append_transforms(env, *needed)
+
+
+def fused_adam(params: Any, lr: float) -> torch.optim.Adam:
+    """torch's fused Adam: one kernel per step over every parameter tensor.
+
+    On the CPU torch defaults to its single-tensor loop, a dozen small ops per parameter tensor
+    at every step; on small networks (GAIL's, the compact-state DQN teacher's) that per-op cost
+    is most of the step (the foreach path, one op over all tensors, takes about half as long, the
+    fused kernel about a sixth, on GAIL's).
+    The fused kernel computes Adam's update in another order of operations, so its weights
+    differ from the single-tensor path's by float rounding (a test bounds it) and a seeded run
+    follows another trajectory than with torch's default.
+    """
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except RuntimeError:  # a device torch has no fused Adam kernel for
+        return torch.optim.Adam(params, lr=lr, foreach=True)

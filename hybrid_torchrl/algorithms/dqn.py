@@ -26,6 +26,7 @@ from torchrl.record.loggers import Logger
 from hybrid_torchrl.algorithms.common import (
     EnvFactory,
     append_transforms,
+    fused_adam,
     load_trained,
     trained_run,
     write_config,
@@ -41,6 +42,7 @@ __all__ = [
     "DQNConfig",
     "ReplayMemory",
     "TensorDQNLoss",
+    "anneal_epsilon",
     "greedy_score",
     "load_dqn",
     "make_replay_buffer",
@@ -474,7 +476,7 @@ class _DQNLoop(TrainingLoop):
             double_dqn=config.double_dqn,
         )
         self.parameters = list(self.loss.parameters())
-        self.optimizer = torch.optim.Adam(self.parameters, lr=config.lr)
+        self.optimizer = fused_adam(self.parameters, lr=config.lr)
         self.updates = 0
         self.validation = ValidationSchedule(
             self.out_dir,
@@ -527,7 +529,7 @@ class _DQNLoop(TrainingLoop):
         config = self.config
         frames = batch.numel()
         self.memory.extend(batch)
-        self.exploration.step(frames)
+        anneal_epsilon(self.exploration, frames)
         values = self.score_hook(batch)
         if self.frames_done >= config.learning_starts and len(self.memory):
             updates = max(1, frames // config.update_every)
@@ -565,6 +567,22 @@ class _DQNLoop(TrainingLoop):
         torch.save(self.validation.best_weights(), self.out_dir / TEACHER_FILE)
         write_config(self.out_dir, self.config)
         return self.actor
+
+
+def anneal_epsilon(exploration: EGreedyModule, frames: int) -> None:
+    """``exploration.step(frames)`` in one tensor op.
+
+    torchrl's ``EGreedyModule.step`` lowers epsilon by ``(eps_init - eps_end) /
+    annealing_num_steps`` once per frame, in a Python loop of ``frames`` tensor ops that goes on
+    after epsilon reached ``eps_end``: tens of microseconds per frame, several percent of the
+    compact-state teacher's. This lowers it by ``frames`` times that step at once, down to
+    ``eps_end``: the same linear schedule, without the float32 rounding that the loop's
+    thousands of subtractions add up (about 2e-5 after 1,024 frames of a 2,500-frame schedule).
+    """
+    decrement = (exploration.eps_init - exploration.eps_end) / exploration.annealing_num_steps
+    exploration.eps.data.copy_(
+        torch.maximum(exploration.eps_end, exploration.eps - decrement * frames)
+    )
 
 
 def _with_episode_reward(env: EnvBase) -> EnvBase:

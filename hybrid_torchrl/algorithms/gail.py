@@ -57,6 +57,7 @@ from hybrid_torchrl.algorithms.common import (
     with_training_transforms,
     write_config,
 )
+from hybrid_torchrl.algorithms.common import fused_adam as _adam
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig, EpisodeRewardSum
 from hybrid_torchrl.data import DatasetView, ExpertDataset
@@ -850,23 +851,6 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
         target_return, state_value, _ = self._critic_loss_inputs(target_return, state_value, None)
         loss_value = distance_loss(target_return, state_value, loss_function=self.loss_critic_type)
         return self.critic_coeff * loss_value, None, None
-
-
-def _adam(params: Any, lr: float) -> torch.optim.Adam:
-    """torch's fused Adam: one kernel per step over every parameter tensor.
-
-    On the CPU torch defaults to its single-tensor loop, a dozen small ops per parameter tensor
-    at every step; on GAIL's small networks that per-op cost is most of the step (the foreach
-    path, one op over all tensors, takes about half as long, the fused kernel about a sixth).
-    The fused kernel computes Adam's update in another order of operations, so its weights
-    differ from the single-tensor path's by float rounding (a test bounds it) and a seeded run
-    follows another trajectory than with torch's default.
-    """
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
-    except RuntimeError:  # a device torch has no fused Adam kernel for
-        return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

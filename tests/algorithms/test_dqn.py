@@ -395,3 +395,39 @@ def test_memory_draws_several_minibatches_at_once():
     # Each is a stored transition: the reward of step t is t.
     torch.testing.assert_close(draw["next", "reward"].squeeze(-1), draw["observation"])
     assert memory.sample().shape == torch.Size([256])
+
+
+@pytest.mark.parametrize("batches", [[1], [7, 300], [1024] * 5, [50, 2000]])
+def test_anneal_epsilon_is_egreedys_step_in_one_op(batches):
+    from torchrl.data import Categorical
+    from torchrl.modules import EGreedyModule
+
+    from hybrid_torchrl.algorithms.dqn import anneal_epsilon
+
+    looped, direct = (
+        EGreedyModule(Categorical(4), eps_init=1.0, eps_end=0.02, annealing_num_steps=2500)
+        for _ in range(2)
+    )
+    done = 0
+    for frames in batches:
+        looped.step(frames)
+        anneal_epsilon(direct, frames)
+        done += frames
+        # The linear schedule, exactly; torchrl's loop drifts from it by float32 rounding, a
+        # little at each of its subtractions.
+        exact = max(0.02, 1.0 - 0.98 * done / 2500)
+        assert direct.eps.item() == pytest.approx(exact, abs=1e-6)
+        assert looped.eps.item() == pytest.approx(exact, abs=1e-4)
+    # Past the schedule's end epsilon stays at eps_end.
+    anneal_epsilon(direct, 10_000)
+    assert direct.eps.item() == pytest.approx(0.02)
+
+
+def test_the_teachers_optimizer_is_fused_adam(tmp_path):
+    pytest.importorskip("ale_py")
+    from hybrid_torchrl.algorithms.dqn import train_dqn
+    from hybrid_torchrl.trainers.checkpoint import load_checkpoint
+
+    train_dqn(_make_state_env, _state_teacher_config(total_frames=384), tmp_path, progress=False)
+    groups = load_checkpoint(tmp_path / "checkpoint.pt")["optimizer"]["param_groups"]
+    assert [group["fused"] for group in groups] == [True]

@@ -45,7 +45,6 @@ __all__ = [
     "anneal_epsilon",
     "greedy_score",
     "load_dqn",
-    "make_replay_buffer",
     "train_dqn",
 ]
 
@@ -168,14 +167,6 @@ class DQNConfig:
                 f"dqn.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
                 f"dqn.num_envs ({self.num_envs})"
             )
-
-
-def make_replay_buffer(config: DQNConfig, device: str | torch.device) -> TensorDictReplayBuffer:
-    """The teacher's torchrl replay buffer: ``config.buffer_size`` transitions, minibatches of
-    ``config.batch_size``."""
-    return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(config.buffer_size, device=device), batch_size=config.batch_size
-    )
 
 
 class ReplayMemory:

@@ -52,12 +52,12 @@ from torchrl.record.loggers import Logger
 from hybrid_torchrl.algorithms.common import (
     EnvFactory,
     check_continuous_env,
+    fused_adam,
     load_trained,
     trained_run,
     with_training_transforms,
     write_config,
 )
-from hybrid_torchrl.algorithms.common import fused_adam as _adam
 from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig, EpisodeRewardSum
 from hybrid_torchrl.data import DatasetView, ExpertDataset
@@ -473,7 +473,7 @@ class _GAILLoop(TrainingLoop):
                 fisher_subsample=config.fisher_subsample,
             )
             # The policy moves by TRPO's step; Adam trains the value function only.
-            self.critic_optimizer = _adam(value.parameters(), lr=config.vf_lr)
+            self.critic_optimizer = fused_adam(value.parameters(), lr=config.vf_lr)
         else:
             ppo_kwargs: dict[str, Any] = {"entropy_bonus": config.policy_entropy_coef > 0}
             if config.policy_entropy_coef > 0:
@@ -492,7 +492,7 @@ class _GAILLoop(TrainingLoop):
                 log_explained_variance=False,
                 **ppo_kwargs,
             )
-            self.policy_optimizer = _adam(self.ppo_loss.parameters(), lr=config.policy_lr)
+            self.policy_optimizer = fused_adam(self.ppo_loss.parameters(), lr=config.policy_lr)
             # What ClipPPOLoss reads from a batch that already holds its advantage: the actor's
             # and critic's inputs, the action and its log-probability, the advantage and the
             # value target. Minibatches index these alone, not the collector's other entries.
@@ -515,7 +515,7 @@ class _GAILLoop(TrainingLoop):
         self.disc_loss = MixedGAILLoss(
             self.discriminator, alpha=self.alpha, entropy_coef=config.d_entropy_coef
         )
-        self.disc_optimizer = _adam(self.disc_loss.parameters(), lr=config.d_lr)
+        self.disc_optimizer = fused_adam(self.disc_loss.parameters(), lr=config.d_lr)
         self.reward = DiscriminatorReward(self.discriminator)
         self.score_hook = ScoreHook()
         self.disc_hook = DiscriminatorAccuracyHook()

@@ -683,7 +683,9 @@ def test_fused_adam_steps_within_rounding_of_single_tensor_adam() -> None:
             optimizer.step()
         return start, [p.detach() for p in net.parameters()]
 
-    assert gail_module.fused_adam(torch.nn.Linear(2, 2).parameters(), 1e-3).defaults["fused"] is True
+    assert (
+        gail_module.fused_adam(torch.nn.Linear(2, 2).parameters(), 1e-3).defaults["fused"] is True
+    )
     start, fused = run(gail_module.fused_adam)
     _, single = run(lambda params, lr: torch.optim.Adam(params, lr=lr, foreach=False))
     for first, trained, other in zip(start, fused, single, strict=True):

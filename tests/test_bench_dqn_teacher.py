@@ -153,7 +153,9 @@ def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys, 
     batch = load_config("gopher", "cpu").dqn.frames_per_batch
     tiny = f"--frames {2 * batch} --learning-starts {batch} --warmup-frames {batch} --repeats 1"
     out = tmp_path / "out"
-    code = main(["bench", "dqn_teacher", "--quick", "--out", str(out), f"--script-args={tiny}"])
+    # Shorter than the test's own timeout: a hang ends with the script's stacks in stderr.
+    command = ["bench", "dqn_teacher", "--quick", "--out", str(out), "--timeout", "240"]
+    code = main([*command, f"--script-args={tiny}"])
     assert code == 0, capsys.readouterr().err
     with open(out / "bench.csv", newline="") as handle:
         rows = {row["metric"]: row for row in csv.DictReader(handle)}

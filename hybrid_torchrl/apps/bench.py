@@ -14,11 +14,15 @@ The scripts live in the source checkout, beside the package; an installed wheel 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
+import os
 import shlex
+import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,35 +123,87 @@ def parse_output(stdout: str) -> tuple[list[dict[str, Any]], list[str]]:
 def run_script(
     name: str, script: Path, *, quick: bool, extra_args: list[str], timeout: float | None
 ) -> ScriptResult:
-    """Runs one script in a subprocess and collects its figures and notes."""
+    """Runs one script in a subprocess and collects its figures and notes.
+
+    The script runs in a session of its own, its output goes to files rather than pipes, and
+    whatever it leaves running when it ends (a collector's worker, say) is killed: a child that
+    outlives the script can neither hold ``bench`` waiting on a pipe nor keep a core busy during
+    the next script's timings. A script that runs past ``timeout`` gets SIGABRT, with Python's
+    faulthandler on (``PYTHONFAULTHANDLER``), so that its stderr ends with every thread's stack
+    at the moment it was stopped, then SIGKILL.
+    """
     command = [sys.executable, str(script), *(["--quick"] if quick else []), *extra_args]
     print(f"[bench] {name}: {shlex.join(command)}", file=sys.stderr, flush=True)
     start = time.monotonic()
-    try:
-        completed = subprocess.run(
+    with tempfile.TemporaryFile("w+") as stdout, tempfile.TemporaryFile("w+") as stderr:
+        process = subprocess.Popen(
             command,
             cwd=script.parent,
-            capture_output=True,
+            stdin=subprocess.DEVNULL,
+            stdout=stdout,
+            stderr=stderr,
             text=True,
-            timeout=timeout,
-            check=False,
+            start_new_session=True,
+            env={**os.environ, "PYTHONFAULTHANDLER": "1"},
         )
-    except subprocess.TimeoutExpired as error:
-        stdout = error.stdout.decode() if isinstance(error.stdout, bytes) else error.stdout or ""
-        figures, notes = parse_output(stdout)
-        return ScriptResult(
-            name, -1, time.monotonic() - start, figures, notes, f"timed out after {timeout} s"
-        )
-    figures, notes = parse_output(completed.stdout)
-    stderr_tail = "\n".join(completed.stderr.strip().splitlines()[-15:])
-    if quick and "unrecognized arguments: --quick" in completed.stderr:
+        try:
+            returncode = process.wait(timeout=timeout)
+            problem = ""
+        except subprocess.TimeoutExpired:
+            _signal_group(process.pid, signal.SIGABRT)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.wait(timeout=10)
+            returncode, problem = -1, f"timed out after {timeout} s"
+        leftovers = [
+            pid for pid in _signal_group(process.pid, signal.SIGKILL) if pid != process.pid
+        ]
+        process.wait()
+        stdout.seek(0)
+        stderr.seek(0)
+        out, err = stdout.read(), stderr.read()
+    figures, notes = parse_output(out)
+    if leftovers and not problem:
+        notes.append(f"bench killed processes the script left running when it ended: {leftovers}")
+    lines = err.strip().splitlines()
+    stderr_tail = "\n".join(lines[-(80 if problem else 15) :])
+    if problem:
+        stderr_tail = f"{problem}\n{stderr_tail}"
+    if quick and "unrecognized arguments: --quick" in err:
         stderr_tail = (
             f"{script.name} has no --quick flag; every benchmarks/bench_*.py script must accept "
             f"--quick (a short run) for `hybrid-torchrl bench --quick`\n{stderr_tail}"
         )
-    return ScriptResult(
-        name, completed.returncode, time.monotonic() - start, figures, notes, stderr_tail
-    )
+    return ScriptResult(name, returncode, time.monotonic() - start, figures, notes, stderr_tail)
+
+
+def _signal_group(group: int, signum: int) -> list[int]:
+    """Sends ``signum`` to every live process of process group ``group`` and returns their
+    pids (the group leader's too, while it runs)."""
+    members = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if os.getpgid(int(entry.name)) == group:
+                members.append(int(entry.name))
+        except (ProcessLookupError, PermissionError):
+            continue
+    alive = []
+    for pid in members:
+        with contextlib.suppress(ProcessLookupError):
+            # A finished leader that is not yet reaped is a zombie: nothing to kill.
+            if pid == group and _is_zombie(pid):
+                continue
+            os.kill(pid, signum)
+            alive.append(pid)
+    return sorted(alive)
+
+
+def _is_zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (FileNotFoundError, IndexError):
+        return True
 
 
 def write_csv(path: Path, results: list[ScriptResult]) -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import time
+from pathlib import Path
 
 import pytest
 
@@ -154,3 +156,56 @@ def test_benchmarks_option_runs_the_scripts_of_that_folder(tmp_path, monkeypatch
     empty.mkdir()
     assert main(["bench", "--benchmarks", str(empty), "--out", str(out)]) == 2
     assert f"no bench_*.py script in {empty}" in capsys.readouterr().err
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def test_a_child_the_script_leaves_running_neither_holds_bench_nor_survives(tmp_path):
+    # The child inherits the script's stdout and stderr and sleeps for a minute: bench used to
+    # wait on those pipes until it exited.
+    scripts = tmp_path / "benchmarks"
+    scripts.mkdir()
+    pid_file = tmp_path / "child.pid"
+    (scripts / "bench_orphan.py").write_text(
+        "import json, subprocess, sys\n"
+        "child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        f"open({str(pid_file)!r}, 'w').write(str(child.pid))\n"
+        "print(json.dumps({'benchmark': 'orphan', 'metric': 'm', 'value': 1.0, "
+        "'baseline': 'b', 'baseline_value': 1.0, 'ratio': 1.0}))\n"
+    )
+    # The timeout is shorter than the child's sleep: waiting for the child would time out.
+    result = bench.run_script(
+        "orphan", scripts / "bench_orphan.py", quick=False, extra_args=[], timeout=30
+    )
+    assert (
+        result.returncode == 0
+        and not result.stderr_tail
+        and [f["metric"] for f in result.figures] == ["m"]
+    )
+    child = int(pid_file.read_text())
+    assert any(str(child) in note and "left running" in note for note in result.notes)
+    deadline = time.monotonic() + 5
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
+
+
+def test_a_script_past_its_timeout_is_stopped_with_its_stack_in_the_report(tmp_path):
+    scripts = tmp_path / "benchmarks"
+    scripts.mkdir()
+    (scripts / "bench_stuck.py").write_text(
+        "import time\n\ndef wait_forever():\n    time.sleep(60)\n\nwait_forever()\n"
+    )
+    result = bench.run_script(
+        "stuck", scripts / "bench_stuck.py", quick=False, extra_args=[], timeout=2
+    )
+    assert result.returncode == -1
+    assert result.stderr_tail.startswith("timed out after 2 s")
+    # faulthandler's dump names the function the script was stuck in
+    assert "wait_forever" in result.stderr_tail

@@ -3,7 +3,8 @@
 The paper's TORCS RL expert is OpenAI Baselines' DDPG. This trainer keeps that implementation's
 loop shape: an *epoch* is ``epoch_cycles`` cycles, and a *cycle* collects ``rollout_steps`` steps
 of every env with the exploring actor, then runs ``train_steps`` gradient updates on minibatches
-from the replay buffer, each followed by a soft target update. It reads top to bottom: config,
+from the replay buffer, each followed by a soft target update (torchrl's ``DDPGLoss``, computed on
+plain tensors by :class:`TensorDDPGLoss`). It reads top to bottom: config,
 env, networks, loss, collector, replay buffer, the update of each cycle;
 :class:`~hybrid_torchrl.algorithms.loop.TrainingLoop` runs the loop around it.
 
@@ -32,11 +33,13 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, MultiStepTransform
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate
+from torchrl.objectives.utils import distance_loss
 from torchrl.record.loggers import Logger
 
 from hybrid_torchrl.algorithms.common import (
     EnvFactory,
     check_continuous_env,
+    fused_adam,
     load_trained,
     trained_run,
     with_training_transforms,
@@ -48,7 +51,7 @@ from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import make_ddpg_actor, make_ddpg_critic
 from hybrid_torchrl.trainers.hooks import ScoreHook
 
-__all__ = ["NOISE_KINDS", "DDPGConfig", "load_ddpg", "train_ddpg"]
+__all__ = ["NOISE_KINDS", "DDPGConfig", "TensorDDPGLoss", "load_ddpg", "train_ddpg"]
 
 NOISE_KINDS = ("ou", "gaussian")
 
@@ -229,6 +232,109 @@ def _make_exploration(config: DDPGConfig, env: EnvBase, device: torch.device) ->
     )
 
 
+class TensorDDPGLoss:
+    """torchrl's :class:`~torchrl.objectives.DDPGLoss` computed on plain tensors: the same two
+    losses of the same parameters and target parameters, without its TensorDict plumbing.
+
+    On the small MLPs of a DDPG teacher that plumbing (batch copies, four parameter swaps per
+    call, the value estimator's key look-ups, the priority write) costs several times the
+    networks themselves. This reads the actor's and the critic's networks straight from the
+    modules ``loss`` was built on (whose parameters are ``loss``'s trained ones), and the target
+    networks through :func:`torch.func.functional_call` with ``loss``'s target parameters, which
+    :class:`~torchrl.objectives.SoftUpdate` updates in place, so they stay current.
+
+    With ``mu`` the actor, ``Q`` the critic and primes their targets, for a batch ``[B]``::
+
+        loss_actor = mean_B( -Q_detached(s, mu(s)) )
+        loss_value = mean_B( distance(Q(s, a), y) ),
+            y = r + gamma ** k * (1 - terminated) * Q'(s', mu'(s'))
+
+    ``k`` is the batch's ``steps_to_next_obs`` (n-step transitions) or 1. ``Q_detached`` reads
+    the critic's parameters detached, so ``loss_actor``'s gradient reaches the actor only and
+    ``loss_value``'s the critic only, as with DDPGLoss: one backward of their sum trains both.
+
+    Args:
+        loss: the DDPGLoss whose parameters train (``delay_actor`` and ``delay_value``: it holds
+            both targets).
+        gamma: the discount (``loss``'s value estimator's).
+        loss_function: ``"l1"``, ``"l2"`` or ``"smooth_l1"`` (``loss``'s).
+        obs_key: the observation both networks read.
+    """
+
+    def __init__(
+        self, loss: DDPGLoss, *, gamma: float, loss_function: str, obs_key: str = "observation"
+    ) -> None:
+        self.actor_net = loss.actor_network.module
+        self.critic_net = loss.value_network.module
+        self.target_actor_params = _module_params(loss.target_actor_network_params, "target actor")
+        self.target_critic_params = _module_params(
+            loss.target_value_network_params, "target critic"
+        )
+        # Detached views share the parameters' storage: they follow every optimiser step.
+        self.detached_critic_params = {
+            name: param.detach() for name, param in self.critic_net.named_parameters()
+        }
+        for net, params, name in (
+            (self.actor_net, self.target_actor_params, "actor"),
+            (self.critic_net, self.target_critic_params, "critic"),
+        ):
+            missing = {n for n, _ in net.named_parameters()} - set(params)
+            if missing:
+                raise ValueError(f"DDPGLoss holds no target {name} for {sorted(missing)}")
+        self.gamma = gamma
+        self.loss_function = loss_function
+        self.obs_key = obs_key
+
+    def batch_tensors(self, batch: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """The tensors :meth:`__call__` reads from a replay batch, in its argument order
+        (leading dims kept: index them to split a ``[batches, batch_size]`` draw)."""
+        reward = batch.get(("next", "reward"))
+        steps = batch.get("steps_to_next_obs", None)
+        discount = (
+            torch.full_like(reward, self.gamma)
+            if steps is None
+            else self.gamma ** steps.to(reward.dtype).view_as(reward)
+        )
+        not_terminated = (~batch.get(("next", "terminated"))).to(reward.dtype)
+        return (
+            batch.get(self.obs_key),
+            batch.get("action"),
+            batch.get(("next", self.obs_key)),
+            reward.squeeze(-1),
+            (discount * not_terminated).squeeze(-1),
+        )
+
+    def __call__(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        next_obs: torch.Tensor,
+        reward: torch.Tensor,
+        bootstrap: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loss_actor, loss_value)`` of one batch: ``bootstrap`` is
+        ``gamma ** k * (1 - terminated)``."""
+        call = torch.func.functional_call
+        q_of_mu = call(self.critic_net, self.detached_critic_params, (obs, self.actor_net(obs)))
+        loss_actor = -q_of_mu.squeeze(-1).mean()
+        with torch.no_grad():
+            next_action = call(self.actor_net, self.target_actor_params, (next_obs,))
+            next_value = call(self.critic_net, self.target_critic_params, (next_obs, next_action))
+            target = reward + bootstrap * next_value.squeeze(-1)
+        chosen = self.critic_net(obs, action).squeeze(-1)
+        loss_value = distance_loss(chosen, target, self.loss_function).mean()
+        return loss_actor, loss_value
+
+
+def _module_params(params: TensorDictBase, name: str) -> dict[str, torch.Tensor]:
+    """``params`` (a loss's parameters of a ``TensorDictModule``, keyed ``module.<path>``) by the
+    inner network's own parameter names."""
+    flat = params.flatten_keys(".")
+    if not all(key.startswith("module.") for key in flat.keys()):
+        raise ValueError(f"the {name}'s parameters are not those of a TensorDictModule")
+    return {key[len("module.") :]: tensor for key, tensor in flat.items()}
+
+
 def train_ddpg(
     make_env: EnvFactory,
     config: DDPGConfig,
@@ -351,11 +457,13 @@ class _DDPGLoop(TrainingLoop):
             self.actor, critic, loss_function="l2", delay_actor=True, delay_value=True
         )
         self.loss.make_value_estimator(gamma=config.gamma)
+        # The same losses of the same parameters, on plain tensors (see TensorDDPGLoss).
+        self.tensor_loss = TensorDDPGLoss(self.loss, gamma=config.gamma, loss_function="l2")
         self.target_updater = SoftUpdate(self.loss, tau=config.tau)
         self.actor_params = list(self.loss.actor_network_params.values(True, True))
         self.critic_params = list(self.loss.value_network_params.values(True, True))
-        self.actor_optimizer = torch.optim.Adam(self.actor_params, lr=config.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic_params, lr=config.critic_lr)
+        self.actor_optimizer = fused_adam(self.actor_params, lr=config.actor_lr)
+        self.critic_optimizer = fused_adam(self.critic_params, lr=config.critic_lr)
         self.score_hook = ScoreHook()
         self.updates = 0
         self.cycle_losses: list[tuple[float, float]] = []
@@ -398,9 +506,9 @@ class _DDPGLoop(TrainingLoop):
             frames_per_batch=config.frames_per_cycle,
             init_random_frames=max(0, config.warmup_frames - self.frames_done),
         )
+        # Sized per draw: a buffer built with a batch size warns at every other size.
         self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.buffer_size, device=self.device),
-            batch_size=config.batch_size,
+            storage=LazyTensorStorage(config.buffer_size, device=self.device)
         )
         # Holds the last n_steps steps of every env until the next batch completes them.
         self.multi_step = (
@@ -418,14 +526,18 @@ class _DDPGLoop(TrainingLoop):
         values = self.score_hook(batch)
 
         if self.frames_done > config.warmup_frames and len(self.buffer) >= config.batch_size:
-            for _ in range(config.train_steps):
-                sample = self.buffer.sample().to(self.device)
-                losses = self.loss(sample)
+            # The cycle's minibatches in one draw, each drawn uniformly with replacement as
+            # train_steps separate draws would be (the buffer does not change between them).
+            steps, size = config.train_steps, config.batch_size
+            draw = self.buffer.sample(batch_size=steps * size).to(self.device)
+            tensors = self.tensor_loss.batch_tensors(draw.reshape(steps, size))
+            for step in range(steps):
+                loss_actor, loss_value = self.tensor_loss(*(t[step] for t in tensors))
                 self.actor_optimizer.zero_grad()
                 self.critic_optimizer.zero_grad()
                 # The actor loss reads the critic through detached parameters and the value
                 # loss reads the target actor, so one backward gives each its own gradient.
-                (losses["loss_actor"] + losses["loss_value"]).backward()
+                (loss_actor + loss_value).backward()
                 if config.max_grad_norm is not None:
                     torch.nn.utils.clip_grad_norm_(self.actor_params, config.max_grad_norm)
                     torch.nn.utils.clip_grad_norm_(self.critic_params, config.max_grad_norm)
@@ -433,7 +545,7 @@ class _DDPGLoop(TrainingLoop):
                 self.critic_optimizer.step()
                 self.target_updater.step()
                 self.updates += 1
-            self.cycle_losses.append((losses["loss_actor"].item(), losses["loss_value"].item()))
+            self.cycle_losses.append((loss_actor.item(), loss_value.item()))
 
         if self._epoch_ends():
             if self.cycle_losses:

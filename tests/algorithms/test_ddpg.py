@@ -439,3 +439,94 @@ def test_ddpg_learns_pendulum_within_5000_frames(tmp_path: Path) -> None:
     assert last > first + 400
     assert trained > first + 500
     assert all(math.isfinite(v) for _, v in logger.values("train/loss_value"))
+
+
+def _ddpg_loss_pair():
+    """torchrl's DDPGLoss on a 6-number observation and TensorDDPGLoss beside it, with targets
+    that differ from the online networks (as they do after a few soft updates)."""
+    from torchrl.objectives import DDPGLoss
+
+    from hybrid_torchrl.algorithms.ddpg import TensorDDPGLoss
+    from hybrid_torchrl.modules import make_ddpg_critic
+
+    torch.manual_seed(0)
+    actor = make_ddpg_actor(6, 2, [16, 16])
+    critic = make_ddpg_critic(6, 2, [16, 16])
+    loss = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
+    loss.make_value_estimator(gamma=0.9)
+    for params in (loss.target_actor_network_params, loss.target_value_network_params):
+        for target in params.values(True, True):
+            target.data.add_(torch.randn_like(target) * 0.5)
+    return loss, TensorDDPGLoss(loss, gamma=0.9, loss_function="l2")
+
+
+def _ddpg_batch(size: int, n_step: bool) -> TensorDict:
+    terminated = torch.rand(size, 1) < 0.3
+    batch = TensorDict(
+        {
+            "observation": torch.randn(size, 6),
+            "action": torch.rand(size, 2) * 2 - 1,
+            "next": {
+                "observation": torch.randn(size, 6),
+                "reward": torch.randn(size, 1) * 3,
+                "done": terminated.clone(),
+                "terminated": terminated,
+                "truncated": torch.zeros_like(terminated),
+            },
+        },
+        [size],
+    )
+    if n_step:  # MultiStepTransform's count of the steps summed into each reward
+        batch["steps_to_next_obs"] = torch.randint(1, 4, (size, 1))
+    return batch
+
+
+@pytest.mark.parametrize("n_step", [False, True])
+def test_tensor_loss_is_torchrls_ddpg_loss_values_and_gradients(n_step):
+    loss, tensor_loss = _ddpg_loss_pair()
+    batch = _ddpg_batch(64, n_step)
+    # With n_step, DDPGLoss's TD(0) estimator discounts by gamma ** steps_to_next_obs.
+    expected = loss(batch.clone())
+    params = list(loss.parameters())
+    for index, key in enumerate(("loss_actor", "loss_value")):
+        value = tensor_loss(*tensor_loss.batch_tensors(batch))[index]
+        torch.testing.assert_close(value, expected[key])
+        grads = torch.autograd.grad(value, params, allow_unused=True)
+        expected_grads = torch.autograd.grad(
+            expected[key], params, retain_graph=True, allow_unused=True
+        )
+        for grad, expected_grad in zip(grads, expected_grads, strict=True):
+            # None where a loss does not reach a parameter: the actor loss never reaches the
+            # critic, the value loss never the actor.
+            assert (grad is None) == (expected_grad is None)
+            if grad is not None:
+                torch.testing.assert_close(grad, expected_grad)
+
+
+def test_tensor_loss_follows_the_soft_update_of_the_targets():
+    from torchrl.objectives import SoftUpdate
+
+    loss, tensor_loss = _ddpg_loss_pair()
+    batch = _ddpg_batch(32, False)
+    before = tensor_loss(*tensor_loss.batch_tensors(batch))[1]
+    SoftUpdate(loss, tau=0.5).step()
+    after = tensor_loss(*tensor_loss.batch_tensors(batch))[1]
+    assert not torch.allclose(before, after)
+    torch.testing.assert_close(after, loss(batch.clone())["loss_value"])
+
+
+def test_the_actor_loss_reaches_the_actor_only_and_the_value_loss_the_critic_only():
+    loss, tensor_loss = _ddpg_loss_pair()
+    loss_actor, loss_value = tensor_loss(*tensor_loss.batch_tensors(_ddpg_batch(16, False)))
+    actor = list(loss.actor_network_params.values(True, True))
+    critic = list(loss.value_network_params.values(True, True))
+    assert all(
+        g is None
+        for g in torch.autograd.grad(loss_actor, critic, allow_unused=True, retain_graph=True)
+    )
+    assert all(g is not None for g in torch.autograd.grad(loss_actor, actor, allow_unused=True))
+    assert all(
+        g is None
+        for g in torch.autograd.grad(loss_value, actor, allow_unused=True, retain_graph=True)
+    )
+    assert all(g is not None for g in torch.autograd.grad(loss_value, critic, allow_unused=True))

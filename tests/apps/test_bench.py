@@ -209,3 +209,13 @@ def test_a_script_past_its_timeout_is_stopped_with_its_stack_in_the_report(tmp_p
     assert result.stderr_tail.startswith("timed out after 2 s")
     # faulthandler's dump names the function the script was stuck in
     assert "wait_forever" in result.stderr_tail
+
+
+def test_the_ddpg_update_bench_times_both_contenders(tmp_path):
+    out = tmp_path / "out"
+    assert main(["bench", "ddpg_update", "--out", str(out), "--script-args=--repeats 1"]) == 0
+    with open(out / "bench.csv", newline="") as handle:
+        (row,) = list(csv.DictReader(handle))
+    assert row["metric"] == "updates_per_s" and row["baseline"].startswith("torchrl DDPGLoss")
+    assert float(row["value"]) > 0 and float(row["ratio"]) > 0
+    assert "profile: torcs/cpu" in (out / "bench.md").read_text()

@@ -354,6 +354,13 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "frames",
         ),
         PaperSetting(
+            "ddpg.eval_episodes",
+            "DDPG validation races per selection",
+            NOT_STATED,
+            source="greedy races per validation, each with its own placement of the parked "
+            "cars; the best mean picks the teacher",
+        ),
+        PaperSetting(
             "ddpg.noise",
             "DDPG exploration noise",
             NOT_STATED,

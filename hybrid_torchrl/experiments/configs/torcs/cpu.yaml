@@ -30,10 +30,11 @@ ddpg:
   noise_annealing_frames: 100000
   actor_hidden: [128, 128]
   critic_hidden: [128, 128]
-  # DDPG's actor can collapse late in training: every 20k frames the greedy actor drives one
-  # validation race (TORCS and the actor are deterministic) and the best one is the teacher.
+  # DDPG's actor can collapse late in training: every 20k frames the greedy actor drives three
+  # validation races, each with its own placement of the parked cars (one race would pick the
+  # actor that happens to pass one placement), and the best mean is the teacher.
   eval_every: 20000
-  eval_episodes: 1
+  eval_episodes: 3
 gail:
   total_frames: 150000
   frames_per_batch: 1000

@@ -1,6 +1,6 @@
 """What the trainers share besides their loop skeleton (which builds their collectors): the env
-factory they take, env checks and transforms, configs and weights read back from a run folder
-(the first and last steps of every ``load_*``)."""
+factory they take, env checks and transforms, the TD losses' batch tensors and their optimiser,
+configs and weights read back from a run folder (the first and last steps of every ``load_*``)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
+from tensordict import TensorDictBase
 from torch import nn
 from torchrl.envs import EnvBase, InitTracker, RewardSum, Transform, TransformedEnv
 
@@ -21,6 +22,7 @@ __all__ = [
     "check_continuous_env",
     "config_from_dict",
     "fused_adam",
+    "td_tensors",
     "load_trained",
     "read_config",
     "trained_run",
@@ -181,6 +183,29 @@ def with_training_transforms(env: EnvBase, *, init_tracker: bool) -> EnvBase:
     if init_tracker and _IS_INIT_KEY not in keys:
         needed.append(InitTracker())
     return append_transforms(env, *needed)
+
+
+def td_tensors(batch: TensorDictBase, obs_key: str, gamma: float) -> tuple[torch.Tensor, ...]:
+    """What a one-step or n-step TD loss reads from a replay batch, as plain tensors:
+    ``(obs, action, next_obs, reward, bootstrap)`` with the reward's trailing 1 squeezed and
+    ``bootstrap = gamma ** k * (1 - terminated)``, ``k`` the batch's ``steps_to_next_obs``
+    (written by torchrl's ``MultiStepTransform``) or 1. Leading dims are kept: index them to
+    split a ``[batches, batch_size]`` draw."""
+    reward = batch.get(("next", "reward"))
+    steps = batch.get("steps_to_next_obs", None)
+    discount = (
+        torch.full_like(reward, gamma)
+        if steps is None
+        else gamma ** steps.to(reward.dtype).view_as(reward)
+    )
+    not_terminated = (~batch.get(("next", "terminated"))).to(reward.dtype)
+    return (
+        batch.get(obs_key),
+        batch.get("action"),
+        batch.get(("next", obs_key)),
+        reward.squeeze(-1),
+        (discount * not_terminated).squeeze(-1),
+    )
 
 
 def fused_adam(params: Any, lr: float) -> torch.optim.Adam:

@@ -41,6 +41,7 @@ from hybrid_torchrl.algorithms.common import (
     check_continuous_env,
     fused_adam,
     load_trained,
+    td_tensors,
     trained_run,
     with_training_transforms,
     write_config,
@@ -288,21 +289,7 @@ class TensorDDPGLoss:
     def batch_tensors(self, batch: TensorDictBase) -> tuple[torch.Tensor, ...]:
         """The tensors :meth:`__call__` reads from a replay batch, in its argument order
         (leading dims kept: index them to split a ``[batches, batch_size]`` draw)."""
-        reward = batch.get(("next", "reward"))
-        steps = batch.get("steps_to_next_obs", None)
-        discount = (
-            torch.full_like(reward, self.gamma)
-            if steps is None
-            else self.gamma ** steps.to(reward.dtype).view_as(reward)
-        )
-        not_terminated = (~batch.get(("next", "terminated"))).to(reward.dtype)
-        return (
-            batch.get(self.obs_key),
-            batch.get("action"),
-            batch.get(("next", self.obs_key)),
-            reward.squeeze(-1),
-            (discount * not_terminated).squeeze(-1),
-        )
+        return td_tensors(batch, self.obs_key, self.gamma)
 
     def __call__(
         self,

@@ -28,6 +28,7 @@ from hybrid_torchrl.algorithms.common import (
     append_transforms,
     fused_adam,
     load_trained,
+    td_tensors,
     trained_run,
     write_config,
 )
@@ -296,21 +297,7 @@ class TensorDQNLoss:
         action = batch.get("action")
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise ValueError(f"TensorDQNLoss takes action indices, got {action.dtype} actions")
-        reward = batch.get(("next", "reward"))
-        steps = batch.get("steps_to_next_obs", None)
-        discount = (
-            torch.full_like(reward, self.gamma)
-            if steps is None
-            else self.gamma ** steps.to(reward.dtype).view_as(reward)
-        )
-        not_terminated = (~batch.get(("next", "terminated"))).to(reward.dtype)
-        return (
-            batch.get(self.obs_key),
-            action,
-            batch.get(("next", self.obs_key)),
-            reward.squeeze(-1),
-            (discount * not_terminated).squeeze(-1),
-        )
+        return td_tensors(batch, self.obs_key, self.gamma)
 
     def __call__(
         self,

@@ -20,6 +20,7 @@ from hybrid_torchrl.algorithms.selection import VALIDATION_SEED_OFFSET, greedy_r
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import deterministic_policy, make_ddpg_actor
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint
+from tests.algorithms.replay_batches import replay_batch
 
 
 @pytest.fixture(autouse=True)
@@ -461,24 +462,7 @@ def _ddpg_loss_pair():
 
 
 def _ddpg_batch(size: int, n_step: bool) -> TensorDict:
-    terminated = torch.rand(size, 1) < 0.3
-    batch = TensorDict(
-        {
-            "observation": torch.randn(size, 6),
-            "action": torch.rand(size, 2) * 2 - 1,
-            "next": {
-                "observation": torch.randn(size, 6),
-                "reward": torch.randn(size, 1) * 3,
-                "done": terminated.clone(),
-                "terminated": terminated,
-                "truncated": torch.zeros_like(terminated),
-            },
-        },
-        [size],
-    )
-    if n_step:  # MultiStepTransform's count of the steps summed into each reward
-        batch["steps_to_next_obs"] = torch.randint(1, 4, (size, 1))
-    return batch
+    return replay_batch(torch.rand(size, 2) * 2 - 1, obs_key="observation", n_step=n_step)
 
 
 @pytest.mark.parametrize("n_step", [False, True])

@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from hybrid_torchrl.algorithms.dqn import DQNConfig, ReplayMemory
+from tests.algorithms.replay_batches import replay_batch
 
 _KEYS = [
     "observation",
@@ -336,24 +337,7 @@ def _loss_pair(double_dqn: bool, dueling: bool, loss_function: str):
 
 
 def _replay_batch(size: int, n_step: bool) -> TensorDict:
-    terminated = torch.rand(size, 1) < 0.3
-    batch = TensorDict(
-        {
-            "state": torch.randn(size, 6),
-            "action": torch.randint(0, 4, (size,)),
-            "next": {
-                "state": torch.randn(size, 6),
-                "reward": torch.randn(size, 1) * 3,
-                "done": terminated.clone(),
-                "terminated": terminated,
-                "truncated": torch.zeros_like(terminated),
-            },
-        },
-        [size],
-    )
-    if n_step:  # MultiStepTransform's count of the steps summed into each reward
-        batch["steps_to_next_obs"] = torch.randint(1, 4, (size, 1))
-    return batch
+    return replay_batch(torch.randint(0, 4, (size,)), obs_key="state", n_step=n_step)
 
 
 @pytest.mark.parametrize("double_dqn", [False, True])

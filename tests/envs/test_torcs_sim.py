@@ -37,6 +37,7 @@ from hybrid_torchrl.envs.torcs import (
 )
 from hybrid_torchrl.envs.torcs.drivers import HUMAN_PROXY_PARAMS
 from hybrid_torchrl.envs.torcs.process import TorcsProcess
+from hybrid_torchrl.envs.torcs.protocol import FIELD_SLICES, Observation
 from hybrid_torchrl.envs.torcs.race import CAR_OUT_DAMAGE
 
 pytestmark = pytest.mark.torcs
@@ -300,6 +301,49 @@ def test_killed_torcs_is_detected_and_replaced(installation):
         assert info["bridge_error"] == 0.0
     finally:
         env.close()
+
+
+def _blow_up(env: TorcsEnv, monkeypatch) -> None:
+    """From now on ``env`` receives observations with NaN in speedX and angle: a stand-in for
+    TORCS's physics blowing up (NaN position, speed and angle after a crash into a parked car)."""
+    receive = env._await
+
+    def blown_up(accept, timeout):
+        obs = receive(accept, timeout)
+        values = obs.values.copy()
+        values[FIELD_SLICES["speedX"]] = np.nan
+        values[FIELD_SLICES["angle"]] = np.nan
+        return Observation(obs.episode, obs.tick, obs.flags, values)
+
+    monkeypatch.setattr(env, "_await", blown_up)
+
+
+def test_a_simulation_that_sends_nan_ends_the_episode_as_a_fault(installation, monkeypatch):
+    env = TorcsEnv(max_episode_seconds=5.0)
+    raising = TorcsEnv(max_episode_seconds=5.0, on_bridge_error="raise")
+    try:
+        env.reset()
+        for _ in range(5):
+            last, *_ = env.step(np.array([0.0, 1.0]))
+        old = env.process.pid
+        _blow_up(env, monkeypatch)
+        obs, reward, terminated, truncated, info = env.step(np.array([0.0, 1.0]))
+        assert truncated and not terminated and info["bridge_error"] == 1.0
+        # the last finite observation, not the NaN one
+        assert np.array_equal(obs, last) and reward == 0.0
+        monkeypatch.undo()
+        obs, info = env.reset()
+        assert env.process.pid != old and info["bridge_error"] == 0.0
+        obs, *_ = env.step(np.array([0.0, 1.0]))
+        assert np.isfinite(obs).all()
+
+        raising.reset()
+        _blow_up(raising, monkeypatch)
+        with pytest.raises(TorcsBridgeError, match="non-finite values .* in angle, speedX"):
+            raising.step(np.array([0.0, 1.0]))
+    finally:
+        env.close()
+        raising.close()
 
 
 def test_hung_torcs_times_out_and_raise_mode(installation):

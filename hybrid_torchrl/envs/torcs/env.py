@@ -4,7 +4,8 @@ Each env owns one headless TORCS process (``torcs -r race.xml``: no window, no s
 as fast as the machine allows, and talks to it through the ``hybridscr`` robot's binary
 lock-step protocol over UDP on ports of its own, so several envs run side by side. A reset ends
 the current race and the race engine starts the next one in the same process (tens of
-milliseconds); a TORCS that dies or stops answering is killed and started anew.
+milliseconds); a TORCS that dies, stops answering or sends non-finite values (its physics can
+blow up in a crash) is killed and started anew.
 
 Observation: the paper's 65 features (from the authors' released code), float32::
 
@@ -173,8 +174,10 @@ class TorcsEnv(gym.Env):
         races_per_process: resets served by one TORCS process before it is started anew.
         step_timeout: seconds without an answer from TORCS before it counts as hung.
         start_timeout: seconds for a new TORCS process to send its first observation.
-        on_bridge_error: ``"truncate"``: a dead or hung TORCS ends the episode as truncated with
-            ``info["bridge_error"] == 1`` and the next reset starts a new TORCS; ``"raise"``:
+        on_bridge_error: ``"truncate"``: a dead or hung TORCS, or one whose simulation sent
+            non-finite values, ends the episode as truncated with ``info["bridge_error"] == 1``
+            (the observation is the last finite one) and the next reset starts a new TORCS;
+            ``"raise"``:
             step raises :class:`TorcsBridgeError` (the next reset still recovers).
         gui: run TORCS's 3D interface (needs ``$DISPLAY``; a person starts the race in its menu).
         robot_timeout: seconds the robot waits for an action before TORCS leaves by itself;
@@ -371,6 +374,7 @@ class TorcsEnv(gym.Env):
                 obs = self._await(
                     lambda o, e=episode, t=tick: o.episode == e and o.tick == t, self.step_timeout
                 )
+                _check_finite(obs)
                 gained, code = self._advance(obs)
                 reward += gained
                 if code or self._out_of_time(obs):
@@ -582,6 +586,22 @@ class TorcsEnv(gym.Env):
 _DIST = FIELD_SLICES["distRaced"].start
 _DAMAGE = FIELD_SLICES["damage"].start
 _OPPONENTS = FIELD_SLICES["opponents"]
+
+
+def _check_finite(obs: Observation) -> None:
+    """Raises TorcsBridgeError when TORCS sent non-finite values. Its physics can blow up (seen
+    after a car drove into a parked one at speed: position, speed and angle became NaN and the
+    damage overflowed); the race cannot go on from such a state, and NaN features would reach
+    the agent's networks."""
+    if np.isfinite(obs.values).all():
+        return
+    bad = [name for name, part in FIELD_SLICES.items() if not np.isfinite(obs.values[part]).all()]
+    raise TorcsBridgeError(
+        f"TORCS's simulation sent non-finite values at tick {obs.tick} of race {obs.episode} "
+        f"(its physics blew up) in {', '.join(bad)}"
+    )
+
+
 _TRACK_POS = FIELD_SLICES["trackPos"].start
 _ANGLE = FIELD_SLICES["angle"].start
 _LAPS = FIELD_SLICES["laps"].start

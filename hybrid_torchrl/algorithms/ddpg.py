@@ -444,9 +444,11 @@ class _DDPGLoop(TrainingLoop):
             self.actor, critic, loss_function="l2", delay_actor=True, delay_value=True
         )
         self.loss.make_value_estimator(gamma=config.gamma)
+        # Before the tensor loss reads the target parameters: torchrl warns when they are read
+        # from a loss that has no updater yet.
+        self.target_updater = SoftUpdate(self.loss, tau=config.tau)
         # The same losses of the same parameters, on plain tensors (see TensorDDPGLoss).
         self.tensor_loss = TensorDDPGLoss(self.loss, gamma=config.gamma, loss_function="l2")
-        self.target_updater = SoftUpdate(self.loss, tau=config.tau)
         self.actor_params = list(self.loss.actor_network_params.values(True, True))
         self.critic_params = list(self.loss.value_network_params.values(True, True))
         self.actor_optimizer = fused_adam(self.actor_params, lr=config.actor_lr)

@@ -8,8 +8,8 @@ torchrl's ``SoftUpdate`` of both targets.
 
 - baseline, torchrl ``DDPGLoss``: a ``buffer.sample()`` per update, the loss on the TensorDict,
   ``torch.optim.Adam``; the trainer's update before ``TensorDDPGLoss``.
-- ours, as ``train_ddpg`` runs it: the cycle's minibatches in one draw, ``TensorDDPGLoss`` on
-  their tensors, :func:`~hybrid_torchrl.algorithms.common.fused_adam`.
+- ours, ``train_ddpg``'s own ``update_cycle``: the cycle's minibatches in one draw,
+  ``TensorDDPGLoss`` on their tensors, :func:`~hybrid_torchrl.algorithms.common.fused_adam`.
 
 Figure: ``updates_per_s`` (higher is better), timed on the CPU clock (this process's CPU time),
 interleaved, median of the rounds. Both contenders start from the same weights and the same
@@ -27,7 +27,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from hybrid_torchrl.algorithms.common import fused_adam
-from hybrid_torchrl.algorithms.ddpg import TensorDDPGLoss
+from hybrid_torchrl.algorithms.ddpg import TensorDDPGLoss, update_cycle
 from hybrid_torchrl.experiments.config import load_config
 from hybrid_torchrl.modules import make_ddpg_actor, make_ddpg_critic
 
@@ -74,10 +74,9 @@ class Contender:
                 self._step(losses["loss_actor"] + losses["loss_value"])
             return
         draw = self.buffer.sample(batch_size=self.steps * self.size)
-        tensors = self.tensor_loss.batch_tensors(draw.reshape(self.steps, self.size))
-        for step in range(self.steps):
-            loss_actor, loss_value = self.tensor_loss(*(t[step] for t in tensors))
-            self._step(loss_actor + loss_value)
+        update_cycle(
+            self.tensor_loss, draw.reshape(self.steps, self.size), self.optimizers, self.updater
+        )
 
 
 def random_buffer(size: int, capacity: int) -> TensorDictReplayBuffer:

@@ -18,7 +18,7 @@ episode) when the env lacks them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -52,7 +52,14 @@ from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.modules import make_ddpg_actor, make_ddpg_critic
 from hybrid_torchrl.trainers.hooks import ScoreHook
 
-__all__ = ["NOISE_KINDS", "DDPGConfig", "TensorDDPGLoss", "load_ddpg", "train_ddpg"]
+__all__ = [
+    "NOISE_KINDS",
+    "DDPGConfig",
+    "TensorDDPGLoss",
+    "load_ddpg",
+    "train_ddpg",
+    "update_cycle",
+]
 
 NOISE_KINDS = ("ou", "gaussian")
 
@@ -313,6 +320,36 @@ class TensorDDPGLoss:
         return loss_actor, loss_value
 
 
+def update_cycle(
+    tensor_loss: TensorDDPGLoss,
+    draw: TensorDictBase,
+    optimizers: Sequence[torch.optim.Optimizer],
+    target_updater: SoftUpdate,
+    *,
+    max_grad_norm: float | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A cycle's updates on ``draw``, ``[steps, batch_size]`` transitions: for each of its
+    minibatches both losses, one backward of their sum, every optimiser's step (its gradient norm
+    clipped to ``max_grad_norm`` first, when set) and a soft target update. Returns the last
+    minibatch's ``(loss_actor, loss_value)``."""
+    tensors = tensor_loss.batch_tensors(draw)
+    groups = [[p for group in opt.param_groups for p in group["params"]] for opt in optimizers]
+    for step in range(draw.shape[0]):
+        loss_actor, loss_value = tensor_loss(*(t[step] for t in tensors))
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        # The actor loss reads the critic through detached parameters and the value loss reads
+        # the target actor, so one backward gives each network its own gradient.
+        (loss_actor + loss_value).backward()
+        if max_grad_norm is not None:
+            for params in groups:
+                torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+        for optimizer in optimizers:
+            optimizer.step()
+        target_updater.step()
+    return loss_actor, loss_value
+
+
 def _module_params(params: TensorDictBase, name: str) -> dict[str, torch.Tensor]:
     """``params`` (a loss's parameters of a ``TensorDictModule``, keyed ``module.<path>``) by the
     inner network's own parameter names."""
@@ -449,10 +486,12 @@ class _DDPGLoop(TrainingLoop):
         self.target_updater = SoftUpdate(self.loss, tau=config.tau)
         # The same losses of the same parameters, on plain tensors (see TensorDDPGLoss).
         self.tensor_loss = TensorDDPGLoss(self.loss, gamma=config.gamma, loss_function="l2")
-        self.actor_params = list(self.loss.actor_network_params.values(True, True))
-        self.critic_params = list(self.loss.value_network_params.values(True, True))
-        self.actor_optimizer = fused_adam(self.actor_params, lr=config.actor_lr)
-        self.critic_optimizer = fused_adam(self.critic_params, lr=config.critic_lr)
+        self.actor_optimizer = fused_adam(
+            self.loss.actor_network_params.values(True, True), lr=config.actor_lr
+        )
+        self.critic_optimizer = fused_adam(
+            self.loss.value_network_params.values(True, True), lr=config.critic_lr
+        )
         self.score_hook = ScoreHook()
         self.updates = 0
         self.cycle_losses: list[tuple[float, float]] = []
@@ -519,21 +558,14 @@ class _DDPGLoop(TrainingLoop):
             # train_steps separate draws would be (the buffer does not change between them).
             steps, size = config.train_steps, config.batch_size
             draw = self.buffer.sample(batch_size=steps * size).to(self.device)
-            tensors = self.tensor_loss.batch_tensors(draw.reshape(steps, size))
-            for step in range(steps):
-                loss_actor, loss_value = self.tensor_loss(*(t[step] for t in tensors))
-                self.actor_optimizer.zero_grad()
-                self.critic_optimizer.zero_grad()
-                # The actor loss reads the critic through detached parameters and the value
-                # loss reads the target actor, so one backward gives each its own gradient.
-                (loss_actor + loss_value).backward()
-                if config.max_grad_norm is not None:
-                    torch.nn.utils.clip_grad_norm_(self.actor_params, config.max_grad_norm)
-                    torch.nn.utils.clip_grad_norm_(self.critic_params, config.max_grad_norm)
-                self.actor_optimizer.step()
-                self.critic_optimizer.step()
-                self.target_updater.step()
-                self.updates += 1
+            loss_actor, loss_value = update_cycle(
+                self.tensor_loss,
+                draw.reshape(steps, size),
+                (self.actor_optimizer, self.critic_optimizer),
+                self.target_updater,
+                max_grad_norm=config.max_grad_norm,
+            )
+            self.updates += steps
             self.cycle_losses.append((loss_actor.item(), loss_value.item()))
 
         if self._epoch_ends():

@@ -177,33 +177,21 @@ def run_script(
 
 
 def _signal_group(group: int, signum: int) -> list[int]:
-    """Sends ``signum`` to every live process of process group ``group`` and returns their
-    pids (the group leader's too, while it runs)."""
-    members = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
+    """Sends ``signum`` to every process of process group ``group`` that has not exited (a
+    zombie has nothing left to stop) and returns their pids, read from ``/proc/<pid>/stat``."""
+    signalled = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            if os.getpgid(int(entry.name)) == group:
-                members.append(int(entry.name))
-        except (ProcessLookupError, PermissionError):
+            # "pid (comm) state ppid pgrp ...": comm may hold spaces and parentheses
+            state, _, pgrp = stat.read_text().rsplit(")", 1)[1].split()[:3]
+        except (OSError, IndexError, ValueError):
+            continue  # the process ended while being read
+        if int(pgrp) != group or state == "Z":
             continue
-    alive = []
-    for pid in members:
         with contextlib.suppress(ProcessLookupError):
-            # A finished leader that is not yet reaped is a zombie: nothing to kill.
-            if pid == group and _is_zombie(pid):
-                continue
-            os.kill(pid, signum)
-            alive.append(pid)
-    return sorted(alive)
-
-
-def _is_zombie(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
-    except (FileNotFoundError, IndexError):
-        return True
+            os.kill(int(stat.parent.name), signum)
+            signalled.append(int(stat.parent.name))
+    return sorted(signalled)
 
 
 def write_csv(path: Path, results: list[ScriptResult]) -> None:

@@ -514,3 +514,34 @@ def test_the_actor_loss_reaches_the_actor_only_and_the_value_loss_the_critic_onl
         for g in torch.autograd.grad(loss_value, actor, allow_unused=True, retain_graph=True)
     )
     assert all(g is not None for g in torch.autograd.grad(loss_value, critic, allow_unused=True))
+
+
+def test_update_cycle_clips_each_networks_gradient_norm_before_its_step():
+    from torchrl.objectives import SoftUpdate
+
+    from hybrid_torchrl.algorithms.ddpg import update_cycle
+
+    loss, tensor_loss = _ddpg_loss_pair()
+    updater = SoftUpdate(loss, tau=0.1)
+    optimizers = [
+        torch.optim.SGD(params.values(True, True), lr=1.0)
+        for params in (loss.actor_network_params, loss.value_network_params)
+    ]
+    before = [p.detach().clone() for opt in optimizers for p in opt.param_groups[0]["params"]]
+    draw = replay_batch(torch.rand(2 * 16, 2) * 2 - 1, obs_key="observation", n_step=False)
+    update_cycle(tensor_loss, draw.reshape(2, 16), optimizers, updater, max_grad_norm=1e-3)
+    # SGD with lr 1 moves each network by its clipped gradient: at most 1e-3 per step, 2 steps.
+    after = [p.detach() for opt in optimizers for p in opt.param_groups[0]["params"]]
+    start = 0
+    for opt in optimizers:
+        count = len(opt.param_groups[0]["params"])
+        moved = torch.cat(
+            [
+                (a - b).flatten()
+                for a, b in zip(
+                    after[start : start + count], before[start : start + count], strict=True
+                )
+            ]
+        )
+        assert 0 < moved.norm() <= 2e-3 + 1e-6
+        start += count

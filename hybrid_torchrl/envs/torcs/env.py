@@ -5,7 +5,7 @@ as fast as the machine allows, and talks to it through the ``hybridscr`` robot's
 lock-step protocol over UDP on ports of its own, so several envs run side by side. A reset ends
 the current race and the race engine starts the next one in the same process (tens of
 milliseconds); a TORCS that dies, stops answering or sends non-finite values (its physics can
-blow up in a crash) is killed and started anew.
+blow up) is killed and started anew.
 
 Observation: the paper's 65 features (from the authors' released code), float32::
 
@@ -586,13 +586,18 @@ class TorcsEnv(gym.Env):
 _DIST = FIELD_SLICES["distRaced"].start
 _DAMAGE = FIELD_SLICES["damage"].start
 _OPPONENTS = FIELD_SLICES["opponents"]
+_TRACK_POS = FIELD_SLICES["trackPos"].start
+_ANGLE = FIELD_SLICES["angle"].start
+_LAPS = FIELD_SLICES["laps"].start
+_SPEED = FIELD_SLICES["speedX"].start
+_TIME = FIELD_SLICES["time"].start
 
 
 def _check_finite(obs: Observation) -> None:
     """Raises TorcsBridgeError when TORCS sent non-finite values. Its physics can blow up (seen
-    after a car drove into a parked one at speed: position, speed and angle became NaN and the
-    damage overflowed); the race cannot go on from such a state, and NaN features would reach
-    the agent's networks."""
+    in a race with parked cars, 18 s in: position, speed and angle became NaN and the damage
+    read -2^31); the race cannot go on from such a state, and NaN features would reach the
+    agent's networks."""
     if np.isfinite(obs.values).all():
         return
     bad = [name for name, part in FIELD_SLICES.items() if not np.isfinite(obs.values[part]).all()]
@@ -600,13 +605,6 @@ def _check_finite(obs: Observation) -> None:
         f"TORCS's simulation sent non-finite values at tick {obs.tick} of race {obs.episode} "
         f"(its physics blew up) in {', '.join(bad)}"
     )
-
-
-_TRACK_POS = FIELD_SLICES["trackPos"].start
-_ANGLE = FIELD_SLICES["angle"].start
-_LAPS = FIELD_SLICES["laps"].start
-_SPEED = FIELD_SLICES["speedX"].start
-_TIME = FIELD_SLICES["time"].start
 
 
 def _ticks(seconds: float | None) -> int:

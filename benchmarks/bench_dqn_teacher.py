@@ -113,6 +113,7 @@ def _make_vec_env_class():
             full_action_space: bool = False,
             max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
             num_threads: int = 0,
+            thread_affinity_offset: int = -1,
             compact_state: bool = True,
         ) -> None:
             if not compact_state:
@@ -124,6 +125,7 @@ def _make_vec_env_class():
                 GOPHER_ROM,
                 num_envs,
                 num_threads=num_threads,
+                thread_affinity_offset=thread_affinity_offset,
                 max_num_frames_per_episode=max_episode_steps * frame_skip,
                 repeat_action_probability=sticky_actions,
                 full_action_space=full_action_space,

@@ -8,6 +8,10 @@ Figures (agent steps per second, frame skip 4; higher is better for every metric
   stepped directly with random actions. The goal is a ratio >= 0.8.
 - ``vector_collector_same_td``: the same with ``return_same_td=True`` (the collector hands out
   its own buffer instead of a copy, as when each batch goes straight into a replay buffer).
+- ``vector_collector_pinned``: ``vector_collector`` with ale-py's worker threads pinned to the
+  cores from ``--pin-offset`` on (``make_gopher_env(thread_affinity_offset=...)``). Baseline: the
+  raw vector env pinned the same way. The raw env steps back to back; the collector runs Python
+  between steps, and an unpinned worker woken after that gap can land on the busy core.
 - ``single_collector``: a Collector over ``make_gopher_env(backend="single")`` (one game,
   preprocessing in torch). Baseline: gymnasium's ``ALE/Gopher-v5`` at frame skip 4 without any
   preprocessing, stepped directly with random actions.
@@ -42,7 +46,9 @@ from hybrid_torchrl.envs.atari.constants import DEFAULT_MAX_EPISODE_STEPS, GOPHE
 Timer = Callable[[int], float]
 
 
-def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> tuple[Timer, Callable]:
+def raw_vector_stepper(
+    num_envs: int, num_threads: int, seed: int, thread_affinity_offset: int = -1
+) -> tuple[Timer, Callable]:
     """ale-py's vector env with the settings ``make_gopher_env`` uses; returns a timer and
     the env's ``close``."""
     from ale_py.vector_env import AtariVectorEnv
@@ -51,6 +57,7 @@ def raw_vector_stepper(num_envs: int, num_threads: int, seed: int) -> tuple[Time
         GOPHER_ROM,
         num_envs,
         num_threads=num_threads,
+        thread_affinity_offset=thread_affinity_offset,
         max_num_frames_per_episode=DEFAULT_MAX_EPISODE_STEPS * 4,
         autoreset_mode="NextStep",
         reward_clipping=False,
@@ -115,6 +122,9 @@ def main() -> None:
     parser.add_argument(
         "--num-threads", type=int, default=0, help="ale-py C++ threads (0: per core)"
     )
+    parser.add_argument(
+        "--pin-offset", type=int, default=0, help="first core of the pinned rows' threads"
+    )
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -144,8 +154,10 @@ def main() -> None:
     # alive while one is timed: two idle vector envs beside the timed one (each with its
     # emulators and ale-py thread pool) slowed raw AtariVectorEnv(8) by 6-24 % in four paired
     # trials here, and the figures moved with which envs happened to be alive.
-    def vector_collector(**options) -> tuple[Timer, Callable]:
-        env = make_gopher_env(n, seed=args.seed, num_threads=args.num_threads)
+    def vector_collector(pin: int = -1, **options) -> tuple[Timer, Callable]:
+        env = make_gopher_env(
+            n, seed=args.seed, num_threads=args.num_threads, thread_affinity_offset=pin
+        )
         collector = Collector(env, None, frames_per_batch=fpb, total_frames=-1, **options)
         return collector_stepper(collector, fpb)
 
@@ -154,6 +166,10 @@ def main() -> None:
         "raw_single": lambda: raw_single_stepper(args.seed),
         "vector_collector": lambda: vector_collector(),
         "vector_collector_same_td": lambda: vector_collector(return_same_td=True),
+        "raw_vector_pinned": lambda: raw_vector_stepper(
+            n, args.num_threads, args.seed, args.pin_offset
+        ),
+        "vector_collector_pinned": lambda: vector_collector(pin=args.pin_offset),
         "single_collector": lambda: collector_stepper(
             Collector(
                 make_gopher_env(backend="single", seed=args.seed),
@@ -164,7 +180,11 @@ def main() -> None:
             args.single_frames,
         ),
     }
-    steps = {"raw_vector": fpb // n, "raw_single": args.single_frames}
+    steps = {
+        "raw_vector": fpb // n,
+        "raw_vector_pinned": fpb // n,
+        "raw_single": args.single_frames,
+    }
     results: dict[str, list[float]] = {name: [] for name in makers}
     names = list(makers)
     for repeat in range(args.repeats):
@@ -179,6 +199,12 @@ def main() -> None:
     figures = (
         ("vector_collector", "raw_vector", f"ale_py.AtariVectorEnv({n}) random actions"),
         ("vector_collector_same_td", "raw_vector", f"ale_py.AtariVectorEnv({n}) random actions"),
+        (
+            "vector_collector_pinned",
+            "raw_vector_pinned",
+            f"ale_py.AtariVectorEnv({n}) random actions, threads pinned from core "
+            f"{args.pin_offset}",
+        ),
         ("single_collector", "raw_single", "gymnasium ALE/Gopher-v5 frameskip=4, no preprocessing"),
     )
     for name, baseline, label in figures:

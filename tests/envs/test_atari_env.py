@@ -118,6 +118,15 @@ def test_same_seed_same_actions_same_outcome(backend: str) -> None:
         assert torch.equal(a, b)
 
 
+def test_pinned_threads_play_the_same_games() -> None:
+    # Pinning ale-py's workers to cores changes where they run, never what they compute.
+    actions = _random_actions(100, (2,), seed=5)
+    pinned = _play(make_gopher_env(2, seed=4, thread_affinity_offset=0), actions)
+    free = _play(make_gopher_env(2, seed=4), actions)
+    for a, b in zip(pinned, free, strict=True):
+        assert torch.equal(a, b)
+
+
 def test_games_of_a_batch_get_different_seeds() -> None:
     # Games of a batch get seeds s, s + 1, ...; their no-op starts (0-29 frames) differ, and so
     # does the gopher's play once the first, static, screens are over.
@@ -215,6 +224,8 @@ def test_area_resize_weights_match_a_direct_area_average() -> None:
         ({"sticky_actions": 1.5}, "sticky_actions"),
         ({"max_episode_steps": 0}, "max_episode_steps"),
         ({"seed": -3}, "seed"),
+        ({"thread_affinity_offset": -2}, "thread_affinity_offset"),
+        ({"thread_affinity_offset": True}, "thread_affinity_offset"),
     ],
 )
 def test_bad_arguments_are_named(kwargs: dict, message: str) -> None:

@@ -49,6 +49,7 @@ def make_gopher_env(
     full_action_space: bool = False,
     max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
     num_threads: int = 0,
+    thread_affinity_offset: int = -1,
     compact_state: bool = False,
 ) -> EnvBase:
     """Builds Gopher as a torchrl env with the DQN preprocessing described in this module.
@@ -74,6 +75,9 @@ def make_gopher_env(
         full_action_space: 18 actions instead of Gopher's 8 (see ``GOPHER_ACTIONS``).
         max_episode_steps: truncation horizon in agent steps.
         num_threads: C++ worker threads of the vector backend (``0``: one per core).
+        thread_affinity_offset: the vector backend's worker ``i`` runs pinned to core
+            ``thread_affinity_offset + i``; ``-1`` (default) does not pin (see
+            :class:`~hybrid_torchrl.envs.atari.vector.AtariVectorEnvWrapper`).
         compact_state: also write ``"state"``, the compact vector that
             :class:`~hybrid_torchrl.envs.atari.frames.GopherStateTransform` reads off the frames.
 
@@ -106,7 +110,11 @@ def make_gopher_env(
     }
     if backend == "vector":
         env: EnvBase = AtariVectorEnvWrapper(
-            GOPHER_ROM, num_envs, num_threads=num_threads, **common
+            GOPHER_ROM,
+            num_envs,
+            num_threads=num_threads,
+            thread_affinity_offset=thread_affinity_offset,
+            **common,
         )
     else:
         if num_envs != 1:

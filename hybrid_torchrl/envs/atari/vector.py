@@ -65,6 +65,13 @@ class AtariVectorEnvWrapper(EnvBase):
         full_action_space: use all 18 Atari actions instead of the game's minimal set.
         max_episode_steps: an episode is truncated after this many agent steps.
         num_threads: C++ worker threads; ``0`` lets ale-py use one per core.
+        thread_affinity_offset: ``-1`` (default) leaves the C++ worker threads to the OS
+            scheduler; ``k >= 0`` pins worker ``i`` to core ``k + i`` (ale-py's option). With
+            Python work between steps, as a collector and a policy do, an unpinned worker can
+            wake on a busy core: on a 2-core machine pinning cut a step followed by the compact
+            state's computation from 7.0 to 6.0 ms, while back-to-back steps did not change
+            (``benchmarks/bench_gopher_env.py`` times both). Pin only where one process owns the
+            cores: every pinned env of every process shares cores ``k, k + 1, ...``.
 
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
@@ -93,11 +100,21 @@ class AtariVectorEnvWrapper(EnvBase):
         full_action_space: bool = False,
         max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
         num_threads: int = 0,
+        thread_affinity_offset: int = -1,
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
         if not isinstance(num_threads, int) or num_threads < 0:
             raise ValueError(f"num_threads must be an int >= 0, got {num_threads!r}")
+        if (
+            isinstance(thread_affinity_offset, bool)
+            or not isinstance(thread_affinity_offset, int)
+            or thread_affinity_offset < -1
+        ):
+            raise ValueError(
+                "thread_affinity_offset must be -1 (no pinning) or a core index >= 0, got "
+                f"{thread_affinity_offset!r}"
+            )
         check_preprocessing_arguments(
             noop_max=noop_max,
             frame_skip=frame_skip,
@@ -118,6 +135,7 @@ class AtariVectorEnvWrapper(EnvBase):
             game,
             num_envs,
             num_threads=num_threads,
+            thread_affinity_offset=thread_affinity_offset,
             max_num_frames_per_episode=max_episode_steps * frame_skip,
             repeat_action_probability=sticky_actions,
             full_action_space=full_action_space,

@@ -21,6 +21,9 @@
 # - the students see 4 stacked 84x84 frames, as in the paper, through the smaller torso of the
 #   first DQN paper (Mnih et al., 2013), and train 3 epochs on the paper's 50,000 / 5,000 split;
 # - one torch thread: on a 2-core machine two threads fight the ale-py threads;
+# - ale-py's worker threads are pinned to the cores (env.game.thread_affinity_offset: 0): between
+#   two steps the collector and the policy run Python, and an unpinned worker woken after that
+#   gap can land on the busy core (benchmarks/bench_gopher_env.py's pinned row);
 # - evaluation plays 30 episodes per agent, each cut at 4,500 steps (5 minutes of play).
 defaults:
   - base
@@ -34,6 +37,7 @@ env:
   game:
     max_episode_steps: 4500
     compact_state: true
+    thread_affinity_offset: 0
   teacher_game:
     terminal_on_life_loss: true
 dqn:

@@ -19,6 +19,12 @@ Figures (frames per second: agent steps at frame skip 4, summed over the envs; h
   (ours: the ``train_dqn`` call, final checkpoint included; SB3: the env, the model and
   ``learn``). A real run's hundreds of thousands of frames spread this setup thin.
 
+Each repeat also times the env alone: :class:`GopherStateVecEnv` (the ALE step and the compact
+state, no policy, no learner) stepped with random actions for the run's frames, on the chosen
+clock. It is the ceiling of any loop that collects and updates in turns in one process, ours or
+SB3's, and the notes print it beside the goal's frames/s (``1.5 x`` SB3's), so that a missed
+goal shows whether the env itself leaves room for it.
+
 The baseline sees exactly the teacher's observation: :class:`GopherStateVecEnv`, an SB3
 ``VecEnv`` written here over ale-py's ``AtariVectorEnv``, builds it with the settings of
 ``make_gopher_env`` and computes :func:`~hybrid_torchrl.envs.atari.frames.gopher_state` of its
@@ -362,6 +368,29 @@ def run_ours(setup: Setup) -> RunResult:
     return RunResult(updates, loop)
 
 
+def env_alone(setup: Setup, clock: Callable[[], float]) -> float:
+    """Frames per second of :class:`GopherStateVecEnv` alone, random actions, over the run's
+    frames (its construction and first reset not timed)."""
+    dqn = setup.dqn
+    env = gopher_state_vec_env(
+        dqn.num_envs,
+        reward_clip=dqn.reward_clip,
+        reward_scale=dqn.reward_scale,
+        **setup.game_options,
+    )
+    env.seed(setup.seed)
+    env.reset()
+    rng = np.random.default_rng(setup.seed)
+    n_actions = int(env.action_space.n)
+    steps = dqn.total_frames // dqn.num_envs
+    start = clock()
+    for _ in range(steps):
+        env.step(rng.integers(0, n_actions, dqn.num_envs))
+    seconds = clock() - start
+    env.close()
+    return steps * dqn.num_envs / seconds
+
+
 def _loop_timer():
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -541,6 +570,7 @@ def main(argv: list[str] | None = None) -> None:
     whole: dict[str, list[float]] = {name: [] for name in runs}
     loop: dict[str, list[float]] = {name: [] for name in runs}
     updates: dict[str, list[int]] = {name: [] for name in runs}
+    env_only: list[float] = []
     names = list(runs)
     for repeat in range(repeats):
         # Alternate the order so that drifts in the machine's load hit both alike.
@@ -550,6 +580,7 @@ def main(argv: list[str] | None = None) -> None:
             whole[name].append(frames / (timer() - start))
             loop[name].append(frames / result.loop_seconds[args.clock])
             updates[name].append(result.updates)
+        env_only.append(env_alone(setup, timer))
         note(
             f"repeat {repeat + 1}: training loop ours {loop['ours'][-1]:.0f} frames/s, SB3 "
             f"{loop['sb3'][-1]:.0f} (ratio {loop['ours'][-1] / loop['sb3'][-1]:.3f}); whole run "
@@ -561,6 +592,7 @@ def main(argv: list[str] | None = None) -> None:
                 if "ours_async" in runs
                 else ""
             )
+            + f"; the env alone {env_only[-1]:.0f}"
         )
     if {n for name in runs for n in updates[name]} != {setup.expected_updates}:
         raise RuntimeError(
@@ -568,6 +600,12 @@ def main(argv: list[str] | None = None) -> None:
         )
     note(f"load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     note(f"goal: ratio >= {GOAL} (frames_per_s_with_updates)")
+    note(
+        f"the goal's frames/s: {GOAL * statistics.median(loop['sb3']):.0f}; the env alone "
+        f"(ALE step and compact state, random actions, no policy or updates): "
+        f"{statistics.median(env_only):.0f} frames/s, the ceiling of a loop that collects and "
+        "updates in turns in one process"
+    )
     baseline = (
         f"stable-baselines3 {stable_baselines3.__version__} DQN, same compact state, "
         f"{dqn.num_envs} envs, 1 update per {dqn.update_every} frames"

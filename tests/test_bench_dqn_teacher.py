@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import re
 import sys
 from pathlib import Path
 
@@ -174,4 +175,6 @@ def test_bench_runs_it_and_tabulates_both_figures_with_ratios(tmp_path, capsys, 
     assert "profile: gopher/cpu" in markdown and "stable-baselines3" in markdown
     assert "repeat 1: training loop ours" in markdown
     assert "with the async collector" in markdown
+    # the env-alone ceiling beside the goal's frames/s
+    assert re.search(r"the env alone \(ALE step and compact state.*\): \d+ frames/s", markdown)
     assert not list(scratch.glob("SB3-*"))

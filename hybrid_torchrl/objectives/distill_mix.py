@@ -359,7 +359,7 @@ class DistillMixLoss(LossModule):
             out["ce_distill"] = ce_mean.detach()
             # softmax keeps the order of the values: their argmax is the softened policy's
             agree = greedy_by_group[keys.rl_expert] == values.argmax(-1)
-            out["teacher_agreement"] = agree.count_nonzero() / agree.numel()
+            out["teacher_agreement"] = torch.mean(agree, dtype=log_pi.dtype)
 
         if human_group is not None:
             actions = self._human_actions(human_group, n_actions, validate)
@@ -370,7 +370,7 @@ class DistillMixLoss(LossModule):
             out["loss_imitation"] = (1 - self.alpha) * loss
             out["ce_imitation"] = ce_mean.detach()
             hit = greedy_by_group[keys.human] == actions
-            out["human_accuracy"] = hit.count_nonzero() / hit.numel()
+            out["human_accuracy"] = torch.mean(hit, dtype=log_pi.dtype)
 
         # A source with weight 0 that is absent contributes an exact zero, so that both loss
         # keys always exist for loggers and for torchrl's sum over "loss*" entries.
@@ -378,7 +378,8 @@ class DistillMixLoss(LossModule):
             if key not in out:
                 out[key] = all_logits.new_zeros(())
 
-        # the mean over states of -sum_a pi log pi, as one sum over states and actions
-        log_pi = log_pi.detach()
-        out["entropy"] = -(log_pi.exp() * log_pi).sum() / log_pi.shape[0]
+        # the mean over states of -sum_a pi log pi: one dot product over states and actions
+        # (three ops where the elementwise form takes five; on a small student each op shows)
+        log_pi = log_pi.detach().reshape(-1)
+        out["entropy"] = torch.dot(log_pi.exp(), log_pi) * (-1.0 / all_logits.shape[0])
         return TensorDict(out, batch_size=[])

@@ -368,16 +368,23 @@ def run_ours(setup: Setup) -> RunResult:
     return RunResult(updates, loop)
 
 
-def env_alone(setup: Setup, clock: Callable[[], float]) -> float:
-    """Frames per second of :class:`GopherStateVecEnv` alone, random actions, over the run's
-    frames (its construction and first reset not timed)."""
+def setup_vec_env(setup: Setup):
+    """The baseline's env for ``setup``: the profile's env count, game options and learner
+    rewards."""
     dqn = setup.dqn
-    env = gopher_state_vec_env(
+    return gopher_state_vec_env(
         dqn.num_envs,
         reward_clip=dqn.reward_clip,
         reward_scale=dqn.reward_scale,
         **setup.game_options,
     )
+
+
+def env_alone(setup: Setup, clock: Callable[[], float]) -> float:
+    """Frames per second of :class:`GopherStateVecEnv` alone, random actions, over the run's
+    frames (its construction and first reset not timed)."""
+    dqn = setup.dqn
+    env = setup_vec_env(setup)
     env.seed(setup.seed)
     env.reset()
     rng = np.random.default_rng(setup.seed)
@@ -445,12 +452,7 @@ def run_sb3(setup: Setup) -> RunResult:
     from stable_baselines3 import DQN
     from stable_baselines3.common.logger import Logger
 
-    env = gopher_state_vec_env(
-        setup.dqn.num_envs,
-        reward_clip=setup.dqn.reward_clip,
-        reward_scale=setup.dqn.reward_scale,
-        **setup.game_options,
-    )
+    env = setup_vec_env(setup)
     model = DQN("MlpPolicy", env, **sb3_arguments(setup))
     # A logger that writes nothing: without one, learn() makes an SB3-<date> folder under the
     # system's temporary directory at every run and leaves it there.

@@ -378,8 +378,7 @@ class DistillMixLoss(LossModule):
             if key not in out:
                 out[key] = all_logits.new_zeros(())
 
-        # the mean over states of -sum_a pi log pi: one dot product over states and actions
-        # (three ops where the elementwise form takes five; on a small student each op shows)
+        # the mean over states of -sum_a pi log pi, as one dot product over states and actions
         log_pi = log_pi.detach().reshape(-1)
         out["entropy"] = torch.dot(log_pi.exp(), log_pi) * (-1.0 / all_logits.shape[0])
         return TensorDict(out, batch_size=[])

@@ -118,6 +118,22 @@ def test_same_seed_same_actions_same_outcome(backend: str) -> None:
         assert torch.equal(a, b)
 
 
+def test_thread_affinity_offset_reaches_ale_py(monkeypatch) -> None:
+    from ale_py import vector_env
+
+    seen = []
+    init = vector_env.AtariVectorEnv.__init__
+
+    def recording_init(self, *args, **kwargs):
+        seen.append(kwargs.get("thread_affinity_offset"))
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(vector_env.AtariVectorEnv, "__init__", recording_init)
+    make_gopher_env(2, seed=0, thread_affinity_offset=1).close()
+    make_gopher_env(2, seed=0).close()
+    assert seen == [1, -1]
+
+
 def test_pinned_threads_play_the_same_games() -> None:
     # Pinning ale-py's workers to cores changes where they run, never what they compute.
     actions = _random_actions(100, (2,), seed=5)

@@ -181,6 +181,15 @@ class GAILConfig:
     checkpoint_every: int = 50_000
     """Frames between checkpoints (one is also written at the end)."""
 
+    @property
+    def discriminator_steps(self) -> int:
+        """The discriminator's Adam steps over the whole run: ``d_step`` after every ``g_step``
+        batches. Baselines' full run (5e6 frames, batches of 1024, 3 and 1) makes about 1,630.
+        Far fewer leave ``D`` near 0.5 everywhere, and the reward ``-log(1 - D)`` near log 2 at
+        every step: a bonus for staying alive that says nothing about driving like the expert.
+        """
+        return self.total_frames // self.frames_per_batch // self.g_step * self.d_step
+
     def __post_init__(self) -> None:
         positive = (
             "total_frames",

@@ -378,6 +378,20 @@ def _torcs() -> tuple[PaperSetting, ...]:
         PaperSetting(
             "gail.policy_update", "GAIL policy step (Algorithm 3, step 6: the TRPO rule)", "trpo"
         ),
+        PaperSetting(
+            "gail.g_step",
+            "GAIL policy steps per discriminator step",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL default",
+            source_value=3,
+        ),
+        PaperSetting(
+            "gail.d_step",
+            "GAIL discriminator minibatches per discriminator step",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL default",
+            source_value=1,
+        ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(
             "obstacles",

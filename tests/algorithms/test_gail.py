@@ -199,6 +199,8 @@ def test_defaults_are_baselines_gail() -> None:
     assert (config.vf_iters, config.vf_lr, config.vf_minibatch_size) == (5, 1e-3, 128)
     assert (config.line_search_steps, config.kl_tolerance, config.fisher_subsample) == (10, 1.5, 5)
     assert config.policy_update == "ppo"
+    # 5e6 frames in batches of 1024, a discriminator step of one minibatch after every 3
+    assert config.discriminator_steps == 5_000_000 // 1024 // 3 == 1627
 
 
 @pytest.mark.parametrize(

@@ -84,6 +84,17 @@ def test_grad_clipping_is_an_option():
         DQNConfig(max_grad_norm=-1.0)
 
 
+def test_the_torcs_cpu_profile_trains_its_discriminator_as_often_as_baselines_full_run() -> None:
+    # With Baselines' schedule its 1.5e5 frames would make 50 discriminator steps, too few for
+    # D to leave 0.5: the reward -log(1 - D) would stay a constant bonus for staying alive.
+    paper, cpu = (load_config("torcs", profile).gail for profile in ("paper", "cpu"))
+    assert cpu.total_frames < paper.total_frames / 30
+    assert cpu.discriminator_steps >= 0.9 * paper.discriminator_steps, (
+        cpu.discriminator_steps,
+        paper.discriminator_steps,
+    )
+
+
 def test_deviations_command_prints_the_table(capsys):
     assert main(["deviations", "torcs", "--profile", "cpu"]) == 0
     out = capsys.readouterr().out

@@ -152,7 +152,8 @@ class DrivingReport:
             f"- GAIL and hybrid (MixedGAILLoss discriminator, {gail.policy_update.upper()} "
             f"policy step on the discriminator reward): alpha 0 and {config.hybrid_alpha}, "
             f"{gail.total_frames} frames each, batch {gail.frames_per_batch}, g_step "
-            f"{gail.g_step}, d_step {gail.d_step}, {policy_step}, discriminator lr {gail.d_lr}, "
+            f"{gail.g_step}, d_step {gail.d_step} ({gail.discriminator_steps} discriminator steps), "
+            f"{policy_step}, discriminator lr {gail.d_lr}, "
             f"gamma {gail.gamma}",
         ]
 

@@ -39,6 +39,13 @@ gail:
   total_frames: 150000
   frames_per_batch: 1000
   minibatch_size: 100
+  # Baselines' schedule (3 batches per discriminator step of one minibatch) gives its 5e6-frame
+  # run about 1,630 discriminator Adam steps, but these 1.5e5 frames only 50: D stays near 0.5
+  # everywhere, so the reward -log(1 - D) is about log 2 at every step, a constant bonus for
+  # staying alive, and the policy learns to crawl (5-12 km/h) without ever being stopped. One
+  # batch per discriminator step, split into 10 minibatches, gives 1,500 steps, Baselines' count.
+  g_step: 1
+  d_step: 10
   checkpoint_every: 10000
 evaluation:
   episodes: 10
@@ -54,4 +61,6 @@ paper_departures:
   ddpg.batch_size: "with the 128x128 networks"
   data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
+  gail.g_step: "cpu budget: a discriminator step after every batch, so that 1.5e5 frames give as many discriminator steps as Baselines' 5e6"
+  gail.d_step: "cpu budget: 10 minibatches per step (1,500 in all, as Baselines' 5e6-frame run has); with Baselines' 50 the reward stays a constant survival bonus"
   gail.policy_update: "cpu budget: PPO as the tested default; TRPO (the paper's step) is not yet compared with it at this size"

@@ -426,6 +426,16 @@ def _torcs() -> tuple[PaperSetting, ...]:
         PaperSetting(
             "env.max_episode_seconds", "Demonstration episode length (section IV-C)", 60.0
         ),
+        PaperSetting(
+            "env.teacher_episode_seconds",
+            "Length of the DDPG teacher's training races (s)",
+            NOT_STATED,
+            source="the demonstrations' 60 s",
+            fixed=lambda config: (
+                config.env.teacher_episode_seconds or config.env.max_episode_seconds
+            ),
+            source_value=60.0,
+        ),
         PaperSetting("data.human_episodes", "Human episodes (section IV-C)", 220),
         PaperSetting(
             "env.action_repeat",

@@ -278,3 +278,15 @@ def test_only_the_teacher_s_training_races_start_elsewhere():
         assert "start_spread" not in factory.keywords["options"]
     with pytest.raises(ValueError, match="teacher_start_spread must be >= 0"):
         load_config("torcs", "smoke", ["env.teacher_start_spread=-1"])
+
+
+def test_the_teacher_s_training_races_can_last_longer_than_the_recordings():
+    default = torcs_task(load_config("torcs", "smoke"))
+    assert default.make_teacher_env.keywords["seconds"] == 4.0  # the smoke recordings' length
+    task = torcs_task(load_config("torcs", "smoke", ["env.teacher_episode_seconds=6"]))
+    assert task.make_teacher_env.keywords["seconds"] == 6.0
+    # Recording and the students keep the demonstrations' length, evaluation its own.
+    assert task.make_env.keywords["seconds"] == 4.0
+    assert task.eval_env.keywords["seconds"] == 6.0
+    with pytest.raises(ValueError, match=r"teacher_episode_seconds must be > 0 or null, got 0"):
+        load_config("torcs", "smoke", ["env.teacher_episode_seconds=0"])

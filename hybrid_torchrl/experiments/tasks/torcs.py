@@ -103,7 +103,7 @@ def torcs_task(config: Any) -> Task:
         # Only the teacher's training races start elsewhere; its validation races are eval ones.
         make_teacher_env=partial(
             _make_env,
-            seconds=env.max_episode_seconds,
+            seconds=env.teacher_episode_seconds or env.max_episode_seconds,
             options={**options, "start_spread": env.teacher_start_spread},
         ),
         make_human_proxy=partial(_proxy, proxy_params),

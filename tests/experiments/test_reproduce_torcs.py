@@ -115,21 +115,24 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
                 "offtrack_events",
             )
         }
-        assert float(row["distance_mean"]) == pytest.approx(
-            sum(finals["distance_raced"]) / 2, rel=1e-3, abs=1e-3
-        )
+
+        # results.csv writes two decimals above 1 and four significant digits below
+        def written(value: float):
+            return pytest.approx(value, rel=1e-3, abs=5e-3)
+
+        assert float(row["distance_mean"]) == written(sum(finals["distance_raced"]) / 2)
         assert float(row["laps_mean"]) == sum(finals["laps"]) / 2 == 0.0  # no lap of 2 km
-        assert float(row["collisions_mean"]) == pytest.approx(sum(finals["collisions"]) / 2)
-        assert float(row["obstacle_collisions_mean"]) == pytest.approx(
+        assert float(row["collisions_mean"]) == written(sum(finals["collisions"]) / 2)
+        assert float(row["obstacle_collisions_mean"]) == written(
             sum(finals["obstacle_collisions"]) / 2
         )
         assert all(
             o <= c for o, c in zip(finals["obstacle_collisions"], finals["collisions"], strict=True)
         )
-        assert float(row["offtrack_mean"]) == pytest.approx(sum(finals["offtrack_events"]) / 2)
+        assert float(row["offtrack_mean"]) == written(sum(finals["offtrack_events"]) / 2)
         speeds = rollouts.td["next", "speed"].double()
         per_episode = [speeds[s:e].mean().item() for s, e in rollouts.episodes]
-        assert float(row["speed_mean"]) == pytest.approx(sum(per_episode) / 2, rel=1e-3)
+        assert float(row["speed_mean"]) == written(sum(per_episode) / 2)
         steer = distribution_distance(rollouts.td["action"][..., 0], human.td["action"][..., 0])
         assert float(row["steer_distance"]) == pytest.approx(steer, rel=1e-3, abs=1e-4)
         # A window fits in an episode: the judge's figure is a percentage; else it is empty.

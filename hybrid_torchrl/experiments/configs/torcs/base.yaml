@@ -71,7 +71,7 @@ gail:                   # Table IV is empty in our copy of the paper: OpenAI Bas
   policy_hidden: [100, 100]
   gamma: 0.995
   gae_lambda: 0.97
-  policy_update: ppo    # trpo: the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
+  policy_update: trpo   # the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
   # PPO (Baselines' ppo1 MuJoCo values)
   ppo_epochs: 10
   minibatch_size: 64

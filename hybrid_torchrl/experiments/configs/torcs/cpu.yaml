@@ -5,7 +5,8 @@
 # - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
 # - DDPG for 2e5 steps instead of 1e7; 40 + 40 demonstration episodes; GAIL / hybrid for
-#   1.5e5 steps each instead of 5e6, so that the chain fits in about an hour.
+#   1.5e5 steps each instead of 5e6, so that the chain fits in about an hour, with a
+#   discriminator step after every batch (Baselines' count of discriminator steps, see gail:).
 defaults:
   - base
   - _self_
@@ -46,6 +47,9 @@ gail:
   # batch per discriminator step, split into 10 minibatches, gives 1,500 steps, Baselines' count.
   g_step: 1
   d_step: 10
+  # The policy step is the paper's TRPO (base.yaml). On one teacher and its data (seed 0,
+  # 2026-12-24) TRPO students drove 946 m (hybrid) and 1,112 m (GAIL) in 120 s, PPO students
+  # (gail.policy_update=ppo) 315 m and 905 m, in the same wall time.
   checkpoint_every: 10000
 evaluation:
   episodes: 10
@@ -63,4 +67,3 @@ paper_departures:
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
   gail.g_step: "cpu budget: a discriminator step after every batch, so that 1.5e5 frames give as many discriminator steps as Baselines' 5e6"
   gail.d_step: "cpu budget: 10 minibatches per step (1,500 in all, as Baselines' 5e6-frame run has); with Baselines' 50 the reward stays a constant survival bonus"
-  gail.policy_update: "cpu budget: PPO as the tested default; TRPO (the paper's step) is not yet compared with it at this size"

@@ -21,6 +21,7 @@ gail:
   frames_per_batch: 100
   minibatch_size: 50
   ppo_epochs: 2
+  vf_minibatch_size: 50   # TRPO's value minibatches within the 100-frame batch
   g_step: 1
   checkpoint_every: 200
 evaluation:
@@ -40,4 +41,3 @@ paper_departures:
   env.max_episode_seconds: "smoke: toy size, for tests only"
   env.teacher_episode_seconds: "smoke: toy size, for tests only"
   data.human_episodes: "smoke: toy size, for tests only"
-  gail.policy_update: "smoke: PPO, as the cpu profile"

@@ -249,10 +249,11 @@ class TorcsEnvConfig:
     the same place."""
     max_episode_seconds: float = 60.0
     """Simulated seconds per episode while recording and training (the paper's 60 s)."""
-    teacher_episode_seconds: float | None = None
-    """Simulated seconds of the DDPG teacher's training races; None: ``max_episode_seconds``.
-    The teacher is validated and evaluated on ``evaluation.max_episode_seconds`` (a lap), and a
-    race shorter than that never takes it through the end of the lap."""
+    training_episode_seconds: float | None = None
+    """Simulated seconds of the races the agents train on (the DDPG teacher, GAIL and the
+    hybrid); None: ``max_episode_seconds``, the recordings' length. The agents are evaluated on
+    ``evaluation.max_episode_seconds`` (a lap), and a training race shorter than that never
+    takes them through the end of the lap."""
     action_repeat: int = 1
     """Simulator ticks (about 0.021 s each) per agent step."""
     offtrack_seconds: float | None = 0.5
@@ -273,10 +274,10 @@ class TorcsEnvConfig:
             )
         if not self.max_episode_seconds > 0:
             raise ValueError(f"env.max_episode_seconds must be > 0, got {self.max_episode_seconds}")
-        if self.teacher_episode_seconds is not None and not self.teacher_episode_seconds > 0:
+        if self.training_episode_seconds is not None and not self.training_episode_seconds > 0:
             raise ValueError(
-                "env.teacher_episode_seconds must be > 0 or null, got "
-                f"{self.teacher_episode_seconds!r}"
+                "env.training_episode_seconds must be > 0 or null, got "
+                f"{self.training_episode_seconds!r}"
             )
         if self.action_repeat < 1:
             raise ValueError(f"env.action_repeat must be >= 1, got {self.action_repeat}")

@@ -427,12 +427,12 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "env.max_episode_seconds", "Demonstration episode length (section IV-C)", 60.0
         ),
         PaperSetting(
-            "env.teacher_episode_seconds",
-            "Length of the DDPG teacher's training races (s)",
+            "env.training_episode_seconds",
+            "Length of the races DDPG, GAIL and the hybrid train on (s)",
             NOT_STATED,
             source="the demonstrations' 60 s",
             fixed=lambda config: (
-                config.env.teacher_episode_seconds or config.env.max_episode_seconds
+                config.env.training_episode_seconds or config.env.max_episode_seconds
             ),
             source_value=60.0,
         ),

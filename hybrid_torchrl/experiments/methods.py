@@ -164,7 +164,7 @@ class ContinuousMethod:
         # actions with the held-out part.
         human_train, _ = self.human_split(config, ExpertDataset.open(run.layout.human_data))
         train_gail(
-            run.task.make_env,
+            run.task.student_env,
             config.gail,
             out_dir,
             rl_expert=ExpertDataset.open(run.layout.rl_expert_data) if alpha > 0 else None,

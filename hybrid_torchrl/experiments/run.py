@@ -146,6 +146,8 @@ class Task:
             ``None``: ``make_env``.
         make_teacher_env: the env of the teacher's training only (``env.teacher_game``);
             ``None``: ``make_env``.
+        make_student_env: the env of the students' training, where it differs from the
+            recordings' (longer races, say); ``None``: ``make_env``.
         metadata: facts stored with every dataset and rollout (track, car, time step, ...).
         human_proxy_metadata: facts stored with the human proxy's recordings and rollouts.
         rollout_metadata: facts stored with evaluation rollouts (``{"fps": 10}``, for clips).
@@ -173,6 +175,7 @@ class Task:
     play_command: str
     make_eval_env: EnvFactory | None = None
     make_teacher_env: EnvFactory | None = None
+    make_student_env: EnvFactory | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     human_proxy_metadata: dict[str, Any] = field(default_factory=dict)
     rollout_metadata: dict[str, Any] = field(default_factory=dict)
@@ -191,6 +194,10 @@ class Task:
     @property
     def teacher_env(self) -> EnvFactory:
         return self.make_teacher_env or self.make_env
+
+    @property
+    def student_env(self) -> EnvFactory:
+        return self.make_student_env or self.make_env
 
     def layout(self, config: Any, path: Any, *, human_label: str) -> RunLayout:
         """The run folder of this task at ``path``."""

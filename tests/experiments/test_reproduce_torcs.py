@@ -283,13 +283,16 @@ def test_only_the_teacher_s_training_races_start_elsewhere():
         load_config("torcs", "smoke", ["env.teacher_start_spread=-1"])
 
 
-def test_the_teacher_s_training_races_can_last_longer_than_the_recordings():
+def test_the_training_races_can_last_longer_than_the_recordings():
     default = torcs_task(load_config("torcs", "smoke"))
-    assert default.make_teacher_env.keywords["seconds"] == 4.0  # the smoke recordings' length
-    task = torcs_task(load_config("torcs", "smoke", ["env.teacher_episode_seconds=6"]))
-    assert task.make_teacher_env.keywords["seconds"] == 6.0
-    # Recording and the students keep the demonstrations' length, evaluation its own.
+    for factory in (default.teacher_env, default.student_env, default.make_env):
+        assert factory.keywords["seconds"] == 4.0  # the smoke recordings' length
+    task = torcs_task(load_config("torcs", "smoke", ["env.training_episode_seconds=6"]))
+    assert task.teacher_env.keywords["seconds"] == task.student_env.keywords["seconds"] == 6.0
+    # The students' races are the recordings' in all but their length.
+    assert task.student_env.keywords["options"] == task.make_env.keywords["options"]
+    # Recording keeps the demonstrations' length, evaluation its own.
     assert task.make_env.keywords["seconds"] == 4.0
     assert task.eval_env.keywords["seconds"] == 6.0
-    with pytest.raises(ValueError, match=r"teacher_episode_seconds must be > 0 or null, got 0"):
-        load_config("torcs", "smoke", ["env.teacher_episode_seconds=0"])
+    with pytest.raises(ValueError, match=r"training_episode_seconds must be > 0 or null, got 0"):
+        load_config("torcs", "smoke", ["env.training_episode_seconds=0"])

@@ -13,7 +13,7 @@ env:
   obstacle_jitter: 0.5    # each gap drawn within 1 +- 0.5 of its mean
   teacher_start_spread: 0.0  # m: DDPG's training races start up to this much further back
   max_episode_seconds: 60.0   # the paper's recordings: 60-s episodes
-  teacher_episode_seconds: null  # DDPG's training races; null: max_episode_seconds
+  training_episode_seconds: null  # the races DDPG, GAIL and the hybrid train on; null: max_episode_seconds
   action_repeat: 1      # simulator ticks (~0.021 s) per agent step
   offtrack_seconds: 0.5 # null: never end an episode for leaving the track
   reverse_seconds: 0.2

@@ -39,5 +39,5 @@ paper_departures:
   ddpg.train_steps: "smoke: toy size, for tests only"
   ddpg.batch_size: "smoke: toy size, for tests only"
   env.max_episode_seconds: "smoke: toy size, for tests only"
-  env.teacher_episode_seconds: "smoke: toy size, for tests only"
+  env.training_episode_seconds: "smoke: toy size, for tests only"
   data.human_episodes: "smoke: toy size, for tests only"

@@ -261,6 +261,11 @@ class TorcsEnvConfig:
     stuck_seconds: float | None = 5.0
     stuck_distance: float = 2.0
 
+    @property
+    def training_seconds(self) -> float:
+        """The training races' length: ``training_episode_seconds``, else the recordings'."""
+        return self.training_episode_seconds or self.max_episode_seconds
+
     def __post_init__(self) -> None:
         if self.name != "torcs":
             raise ValueError(f"env.name must be 'torcs' for this schema, got {self.name!r}")

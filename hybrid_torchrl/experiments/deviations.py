@@ -431,9 +431,7 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "Length of the races DDPG, GAIL and the hybrid train on (s)",
             NOT_STATED,
             source="the demonstrations' 60 s",
-            fixed=lambda config: (
-                config.env.training_episode_seconds or config.env.max_episode_seconds
-            ),
+            fixed=lambda config: config.env.training_seconds,
             source_value=60.0,
         ),
         PaperSetting("data.human_episodes", "Human episodes (section IV-C)", 220),

@@ -102,6 +102,12 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
     judge = json.loads((run / "judge.json").read_text())
     assert "unavailable" not in judge, judge
     human = ExpertDataset.open(run / "data" / "human_proxy")
+
+    def written(value: float):
+        """``value`` as results.csv holds it: two decimals above 1, four significant digits
+        below."""
+        return pytest.approx(value, rel=1e-3, abs=5e-3)
+
     for agent, row in rows.items():
         rollouts = ExpertDataset.open(run / "rollouts" / agent)
         assert rollouts.num_episodes == int(row["episodes"]) == 2
@@ -115,11 +121,6 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
                 "offtrack_events",
             )
         }
-
-        # results.csv writes two decimals above 1 and four significant digits below
-        def written(value: float):
-            return pytest.approx(value, rel=1e-3, abs=5e-3)
-
         assert float(row["distance_mean"]) == written(sum(finals["distance_raced"]) / 2)
         assert float(row["laps_mean"]) == sum(finals["laps"]) / 2 == 0.0  # no lap of 2 km
         assert float(row["collisions_mean"]) == written(sum(finals["collisions"]) / 2)

@@ -140,7 +140,7 @@ class DrivingReport:
             f"{env.obstacle_spacing:g} m apart on average (gaps within ±"
             f"{env.obstacle_jitter:g} of it, sides and gaps drawn per episode from the seed), "
             f"{env.max_episode_seconds:g} s recorded episodes, "
-            f"{env.training_episode_seconds or env.max_episode_seconds:g} s training races, "
+            f"{env.training_seconds:g} s training races, "
             f"{env.action_repeat} tick(s) per step",
             f"- demonstrations: {config.data.human_episodes} `{human_label}` episodes (if "
             f"recorded here), {config.data.rl_expert_episodes} `rl_expert` episodes of the DDPG "

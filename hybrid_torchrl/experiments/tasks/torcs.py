@@ -91,7 +91,6 @@ def torcs_task(config: Any) -> Task:
         "stuck_seconds": env.stuck_seconds,
         "stuck_distance": env.stuck_distance,
     }
-    training_seconds = env.training_episode_seconds or env.max_episode_seconds
     return Task(
         name="torcs",
         env_id=ENV_ID,
@@ -104,10 +103,10 @@ def torcs_task(config: Any) -> Task:
         # Only the teacher's training races start elsewhere; its validation races are eval ones.
         make_teacher_env=partial(
             _make_env,
-            seconds=training_seconds,
+            seconds=env.training_seconds,
             options={**options, "start_spread": env.teacher_start_spread},
         ),
-        make_student_env=partial(_make_env, seconds=training_seconds, options=options),
+        make_student_env=partial(_make_env, seconds=env.training_seconds, options=options),
         make_human_proxy=partial(_proxy, proxy_params),
         judge_features=ObservationFeatures(FEATURE_SLICES, JUDGE_FEATURES),
         play_command="hybrid-torchrl play torcs --record PATH",

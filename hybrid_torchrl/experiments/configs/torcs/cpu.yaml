@@ -47,9 +47,8 @@ gail:
   # batch per discriminator step, split into 10 minibatches, gives 1,500 steps, Baselines' count.
   g_step: 1
   d_step: 10
-  # The policy step is the paper's TRPO (base.yaml). On one teacher and its data (seed 0,
-  # 2026-12-24) TRPO students drove 946 m (hybrid) and 1,112 m (GAIL) in 120 s, PPO students
-  # (gail.policy_update=ppo) 315 m and 905 m, in the same wall time.
+  # The policy step is the paper's TRPO (base.yaml); docs/results.md compares it with PPO
+  # (gail.policy_update=ppo) at this size.
   checkpoint_every: 10000
 evaluation:
   episodes: 10

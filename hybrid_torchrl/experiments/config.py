@@ -319,7 +319,6 @@ class DrivingEvaluationConfig(EvaluationConfig):
     episodes: int = 20
     num_envs: int = 1
     clip_episodes: int = 0
-    student_actions: str = "sample"
     max_episode_seconds: float = 120.0
     """Longer than the 60 s training episodes so that a lap (about 2 km on g-track-1) can end."""
 

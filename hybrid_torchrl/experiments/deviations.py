@@ -446,7 +446,10 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "evaluation.student_actions",
             "How the students act",
             NOT_STATED,
-            source="greedy: the policy's median action; sample: an action drawn from it",
+            source="OpenAI Baselines' GAIL, which the authors ran, evaluates its policy "
+            "deterministically (gail/run_mujoco.py: stochastic_policy=False): greedy is the "
+            "policy's median action tanh(loc); sample: an action drawn from it",
+            source_value="greedy",
         ),
         *_likeness(),
     )

@@ -109,3 +109,16 @@ def test_readme_holds_the_generated_tables():
     spec.loader.exec_module(module)
     text = (ROOT / "README.md").read_text()
     assert module.updated(text) == text, "run: python scripts/readme_deviations.py"
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_the_torcs_students_drive_as_baselines_evaluates_them(profile) -> None:
+    # Baselines' GAIL evaluates with stochastic_policy=False; drawn actions are the profile's
+    # departure to explain, not the default.
+    assert load_config("torcs", profile).evaluation.student_actions == "greedy"
+    rows = {row.key: row for row in config_deviations("torcs", load_config("torcs", profile))}
+    row = rows["evaluation.student_actions"]
+    assert (row.ours, row.kind) == ("greedy", "fills a gap") and "Baselines" in row.why
+    sampled = load_config("torcs", profile, ["evaluation.student_actions=sample"])
+    rows = {row.key: row for row in config_deviations("torcs", sampled)}
+    assert rows["evaluation.student_actions"].why == "set on the command line"

@@ -92,7 +92,9 @@ evaluation:
   episodes: 20
   num_envs: 1
   max_episode_seconds: 120.0  # a lap of g-track-1 (2,057 m) fits
-  student_actions: sample  # GAIL / hybrid sample their actions, as trained (greedy: tanh(loc))
+  # GAIL and the hybrid drive their policy's median action tanh(loc), as Baselines' GAIL
+  # evaluates (run_mujoco.py, stochastic_policy=False); sample: an action drawn from it
+  student_actions: greedy
 judge:
   window: 50            # 1 s at one tick per step
   epochs: 20

@@ -379,6 +379,20 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "gail.policy_update", "GAIL policy step (Algorithm 3, step 6: the TRPO rule)", "trpo"
         ),
         PaperSetting(
+            "gail.total_frames",
+            "GAIL and hybrid training steps, each",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL default (run_mujoco.py: num_timesteps 5e6)",
+            source_value=5e6,
+        ),
+        PaperSetting(
+            "gail.frames_per_batch",
+            "GAIL steps per policy batch",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL default (timesteps_per_batch)",
+            source_value=1024,
+        ),
+        PaperSetting(
             "gail.g_step",
             "GAIL policy steps per discriminator step",
             NOT_STATED,

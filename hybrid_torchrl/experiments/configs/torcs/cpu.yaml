@@ -64,5 +64,7 @@ paper_departures:
   ddpg.batch_size: "with the 128x128 networks"
   data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
+  gail.total_frames: "cpu budget: 1.5e5 steps per student so that the chain fits in about an hour"
+  gail.frames_per_batch: "1,000 steps per batch: 10 discriminator minibatches of 100 policy pairs (gail.d_step)"
   gail.g_step: "cpu budget: a discriminator step after every batch, so that 1.5e5 frames give as many discriminator steps as Baselines' 5e6"
   gail.d_step: "cpu budget: 10 minibatches per step (1,500 in all, as Baselines' 5e6-frame run has); with Baselines' 50 the reward stays a constant survival bonus"

@@ -41,3 +41,5 @@ paper_departures:
   env.max_episode_seconds: "smoke: toy size, for tests only"
   env.training_episode_seconds: "smoke: toy size, for tests only"
   data.human_episodes: "smoke: toy size, for tests only"
+  gail.total_frames: "smoke: toy size, for tests only"
+  gail.frames_per_batch: "smoke: toy size, for tests only"

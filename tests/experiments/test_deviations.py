@@ -85,10 +85,10 @@ def test_grad_clipping_is_an_option():
 
 
 def test_the_torcs_cpu_profile_trains_its_discriminator_as_often_as_baselines_full_run() -> None:
-    # With Baselines' schedule its 1.5e5 frames would make 50 discriminator steps, too few for
+    # With Baselines' schedule its 3e5 frames would make 100 discriminator steps, too few for
     # D to leave 0.5: the reward -log(1 - D) would stay a constant bonus for staying alive.
     paper, cpu = (load_config("torcs", profile).gail for profile in ("paper", "cpu"))
-    assert cpu.total_frames < paper.total_frames / 30
+    assert cpu.total_frames < paper.total_frames / 10
     assert cpu.discriminator_steps >= 0.9 * paper.discriminator_steps, (
         cpu.discriminator_steps,
         paper.discriminator_steps,
@@ -98,7 +98,7 @@ def test_the_torcs_cpu_profile_trains_its_discriminator_as_often_as_baselines_fu
 def test_deviations_command_prints_the_table(capsys):
     assert main(["deviations", "torcs", "--profile", "cpu"]) == 0
     out = capsys.readouterr().out
-    assert "| Total timesteps (Table III) | `ddpg.total_frames` | 10,000,000 | 200,000 |" in out
+    assert "| Total timesteps (Table III) | `ddpg.total_frames` | 10,000,000 | 300,000 |" in out
 
 
 def test_readme_holds_the_generated_tables():

@@ -4,9 +4,9 @@
 #   credit-assignment horizon for DDPG (the proxy then reacts after 1 step = 0.1 s);
 # - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
-# - DDPG for 2e5 steps instead of 1e7; 40 + 40 demonstration episodes; GAIL / hybrid for
-#   1.5e5 steps each instead of 5e6, so that the chain fits in about an hour, with a
-#   discriminator step after every batch (Baselines' count of discriminator steps, see gail:).
+# - DDPG for 3e5 steps instead of 1e7, with 5-step critic targets (D4PG's); 40 + 40
+#   demonstration episodes; GAIL / hybrid for 3e5 steps each instead of 5e6, so that the chain
+#   fits in about an hour, with a discriminator step after every batch (see gail:).
 defaults:
   - base
   - _self_
@@ -19,13 +19,16 @@ data:
   human_episodes: 40
   rl_expert_episodes: 40
 ddpg:
-  total_frames: 200000
+  total_frames: 300000
   epoch_cycles: 10
   train_steps: 50
   actor_lr: 1.0e-4
   critic_lr: 1.0e-3
   batch_size: 128
-  buffer_size: 200000
+  buffer_size: 300000
+  # 5-step critic targets (D4PG, Barth-Maron et al., 2018): the future a crash loses reaches
+  # the steps half a second before it in one update instead of five.
+  n_steps: 5
   warmup_frames: 2000
   noise_sigma_end: 0.05
   noise_annealing_frames: 100000
@@ -37,14 +40,14 @@ ddpg:
   eval_every: 20000
   eval_episodes: 3
 gail:
-  total_frames: 150000
+  total_frames: 300000
   frames_per_batch: 1000
   minibatch_size: 100
   # Baselines' schedule (3 batches per discriminator step of one minibatch) gives its 5e6-frame
-  # run about 1,630 discriminator Adam steps, but these 1.5e5 frames only 50: D stays near 0.5
-  # everywhere, so the reward -log(1 - D) is about log 2 at every step, a constant bonus for
-  # staying alive, and the policy learns to crawl (5-12 km/h) without ever being stopped. One
-  # batch per discriminator step, split into 10 minibatches, gives 1,500 steps, Baselines' count.
+  # run about 1,630 discriminator Adam steps, but 3e5 frames only 100 (1.5e5 frames: 50, and D
+  # stayed near 0.5 everywhere, so the reward -log(1 - D) was about log 2 at every step, a
+  # constant bonus for staying alive, and the policy learned to crawl at 5-12 km/h). One batch
+  # per discriminator step, split into 10 minibatches, gives 3,000 steps.
   g_step: 1
   d_step: 10
   # The policy step is the paper's TRPO (base.yaml); docs/results.md compares it with PPO
@@ -56,15 +59,16 @@ judge:
   window: 20   # 2 s at 10 steps per second
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
-  ddpg.total_frames: "cpu budget: 2e5 steps so that the chain fits in about an hour"
+  ddpg.total_frames: "cpu budget: 3e5 steps so that the chain fits in about an hour; at 2e5 the seed-0 teacher's training races were still lengthening (5-step targets)"
+  ddpg.n_steps: "5-step critic targets (D4PG, Barth-Maron et al., 2018): a crash's lost future reaches the steps half a second before it in one update"
   ddpg.critic_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
   ddpg.actor_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
   ddpg.epoch_cycles: "cpu budget: scaled with the shorter training"
-  ddpg.buffer_size: "cpu budget: 2e5 steps of training"
+  ddpg.buffer_size: "cpu budget: 3e5 steps of training"
   ddpg.batch_size: "with the 128x128 networks"
   data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
-  gail.total_frames: "cpu budget: 1.5e5 steps per student so that the chain fits in about an hour"
+  gail.total_frames: "cpu budget: 3e5 steps per student so that the chain fits in about an hour; at 1.5e5 their training races were still lengthening steeply"
   gail.frames_per_batch: "1,000 steps per batch: 10 discriminator minibatches of 100 policy pairs (gail.d_step)"
-  gail.g_step: "cpu budget: a discriminator step after every batch, so that 1.5e5 frames give as many discriminator steps as Baselines' 5e6"
-  gail.d_step: "cpu budget: 10 minibatches per step (1,500 in all, as Baselines' 5e6-frame run has); with Baselines' 50 the reward stays a constant survival bonus"
+  gail.g_step: "cpu budget: a discriminator step after every batch, so that 3e5 frames give at least as many discriminator steps as Baselines' 5e6"
+  gail.d_step: "cpu budget: 10 minibatches per step (3,000 in all; Baselines' 5e6-frame run has 1,630); with Baselines' schedule (100 here) the reward stays a constant survival bonus"

@@ -44,10 +44,10 @@ gail:
   frames_per_batch: 1000
   minibatch_size: 100
   # Baselines' schedule (3 batches per discriminator step of one minibatch) gives its 5e6-frame
-  # run about 1,630 discriminator Adam steps, but 3e5 frames only 100 (1.5e5 frames: 50, and D
-  # stayed near 0.5 everywhere, so the reward -log(1 - D) was about log 2 at every step, a
-  # constant bonus for staying alive, and the policy learned to crawl at 5-12 km/h). One batch
-  # per discriminator step, split into 10 minibatches, gives 3,000 steps.
+  # run about 1,630 discriminator Adam steps, but 3e5 frames only 100: with so few, D stays near
+  # 0.5 everywhere, the reward -log(1 - D) is about log 2 at every step, a constant bonus for
+  # staying alive, and the policy learns to crawl. One batch per discriminator step, split into
+  # 10 minibatches, gives 3,000 steps.
   g_step: 1
   d_step: 10
   # The policy step is the paper's TRPO (base.yaml); docs/results.md compares it with PPO

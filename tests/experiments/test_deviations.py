@@ -85,10 +85,10 @@ def test_grad_clipping_is_an_option():
 
 
 def test_the_torcs_cpu_profile_trains_its_discriminator_as_often_as_baselines_full_run() -> None:
-    # With Baselines' schedule its 3e5 frames would make 100 discriminator steps, too few for
+    # With Baselines' schedule its 6e5 frames would make 200 discriminator steps, too few for
     # D to leave 0.5: the reward -log(1 - D) would stay a constant bonus for staying alive.
     paper, cpu = (load_config("torcs", profile).gail for profile in ("paper", "cpu"))
-    assert cpu.total_frames < paper.total_frames / 10
+    assert cpu.total_frames < paper.total_frames / 5
     assert cpu.discriminator_steps >= 0.9 * paper.discriminator_steps, (
         cpu.discriminator_steps,
         paper.discriminator_steps,

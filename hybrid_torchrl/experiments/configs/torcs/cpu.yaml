@@ -5,8 +5,8 @@
 # - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
 # - DDPG for 3e5 steps instead of 1e7, with 5-step critic targets (D4PG's); 40 + 40
-#   demonstration episodes; GAIL / hybrid for 3e5 steps each instead of 5e6, so that the chain
-#   fits in about an hour, with a discriminator step after every batch (see gail:).
+#   demonstration episodes; GAIL / hybrid for 6e5 steps each instead of 5e6, so that the chain
+#   fits in the 75 minutes of issue 16, with a discriminator step after every batch (see gail:).
 defaults:
   - base
   - _self_
@@ -40,14 +40,17 @@ ddpg:
   eval_every: 20000
   eval_episodes: 3
 gail:
-  total_frames: 300000
+  # What the 75-minute budget leaves for the students: the rest of the chain takes under half an
+  # hour alone, each student about 3 min per 1e5 frames, and the students' training races were still
+  # lengthening at 3e5 on seeds 0-2.
+  total_frames: 600000
   frames_per_batch: 1000
   minibatch_size: 100
   # Baselines' schedule (3 batches per discriminator step of one minibatch) gives its 5e6-frame
-  # run about 1,630 discriminator Adam steps, but 3e5 frames only 100: with so few, D stays near
+  # run about 1,630 discriminator Adam steps, but 6e5 frames only 200: with so few, D stays near
   # 0.5 everywhere, the reward -log(1 - D) is about log 2 at every step, a constant bonus for
   # staying alive, and the policy learns to crawl. One batch per discriminator step, split into
-  # 10 minibatches, gives 3,000 steps.
+  # 10 minibatches, gives 6,000 steps.
   g_step: 1
   d_step: 10
   # The policy step is the paper's TRPO (base.yaml); docs/results.md compares it with PPO
@@ -59,7 +62,7 @@ judge:
   window: 20   # 2 s at 10 steps per second
 # Why each value departs from the paper (the report's deviations table shows them):
 paper_departures:
-  ddpg.total_frames: "cpu budget: 3e5 steps so that the chain fits in about an hour; at 2e5 the seed-0 teacher's training races were still lengthening (5-step targets)"
+  ddpg.total_frames: "cpu budget: 3e5 steps so that the chain fits in 75 minutes; at 2e5 the seed-0 teacher's training races were still lengthening (5-step targets)"
   ddpg.n_steps: "5-step critic targets (D4PG, Barth-Maron et al., 2018): a crash's lost future reaches the steps half a second before it in one update"
   ddpg.critic_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
   ddpg.actor_lr: "the usual gym_torcs DDPG rates (Table III's pair reads the other way round)"
@@ -68,7 +71,7 @@ paper_departures:
   ddpg.batch_size: "with the 128x128 networks"
   data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
-  gail.total_frames: "cpu budget: 3e5 steps per student so that the chain fits in about an hour; at 1.5e5 their training races were still lengthening steeply"
+  gail.total_frames: "cpu budget: 6e5 steps per student, what the chain's 75 minutes leave them; at 3e5 their training races were still lengthening"
   gail.frames_per_batch: "1,000 steps per batch: 10 discriminator minibatches of 100 policy pairs (gail.d_step)"
-  gail.g_step: "cpu budget: a discriminator step after every batch, so that 3e5 frames give at least as many discriminator steps as Baselines' 5e6"
-  gail.d_step: "cpu budget: 10 minibatches per step (3,000 in all; Baselines' 5e6-frame run has 1,630); with Baselines' schedule (100 here) the reward stays a constant survival bonus"
+  gail.g_step: "cpu budget: a discriminator step after every batch, so that 6e5 frames give more discriminator steps than Baselines' 5e6"
+  gail.d_step: "cpu budget: 10 minibatches per step (6,000 in all; Baselines' 5e6-frame run has 1,630); with Baselines' schedule (200 here) the reward stays a constant survival bonus"

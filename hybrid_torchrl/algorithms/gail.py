@@ -62,6 +62,7 @@ from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig, EpisodeRewardSum
 from hybrid_torchrl.data import DatasetView, ExpertDataset
 from hybrid_torchrl.modules import (
+    ObservationNormalizer,
     TanhNormalSampler,
     make_discriminator,
     make_gail_policy,
@@ -150,6 +151,12 @@ class GAILConfig:
     """Clip the policy's and value's gradient norm (off in Baselines)."""
     init_log_std: float = 0.0
     """Initial log standard deviation of the (pre-tanh) Gaussian; Baselines starts at 0."""
+    normalize_observations: bool = True
+    """Standardise the observations by running statistics in front of the policy and value
+    (clipped to +-5) and of the discriminator, as Baselines' GAIL does (``ob_rms`` of
+    ``gail/mlp_policy.py``, ``obs_rms`` of ``gail/adversary.py``). The policy's statistics take
+    in each batch before its policy step, the discriminator's each minibatch of policy and
+    expert-mixture pairs before its step (``gail/trpo_mpi.py``)."""
     policy_update: str = "ppo"
     """The policy step: ``"trpo"`` (the paper's Algorithm 3, step 6; Baselines' TRPO-GAIL) or
     ``"ppo"`` (torchrl's ClipPPOLoss with the PPO fields above)."""
@@ -211,6 +218,11 @@ class GAILConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"gail.{name} must be a positive int, got {value!r}")
+        if not isinstance(self.normalize_observations, bool):
+            raise ValueError(
+                "gail.normalize_observations must be true or false, got "
+                f"{self.normalize_observations!r}"
+            )
         if self.policy_update not in POLICY_UPDATES:
             raise ValueError(
                 f"gail.policy_update must be one of {POLICY_UPDATES}, got {self.policy_update!r}"
@@ -462,11 +474,23 @@ class _GAILLoop(TrainingLoop):
         }
 
         # networks
-        policy = make_gail_policy(env, config.policy_hidden, init_log_std=config.init_log_std)
+        normalize = config.normalize_observations
+        policy = make_gail_policy(
+            env,
+            config.policy_hidden,
+            init_log_std=config.init_log_std,
+            normalize_observations=normalize,
+        )
         self.policy = policy.to(device)
-        value = make_gail_value(env, config.policy_hidden).to(device)
-        self.discriminator = make_discriminator(obs_dim, action_dim, config.adversary_hidden)
+        value = make_gail_value(env, config.policy_hidden, normalize_observations=normalize)
+        value = value.to(device)
+        self.discriminator = make_discriminator(
+            obs_dim, action_dim, config.adversary_hidden, normalize_observations=normalize
+        )
         self.discriminator = self.discriminator.to(device)
+        # The policy's and the value's filters see the same data, as Baselines' shared one does.
+        self.policy_filters = _filters(self.policy, value)
+        self.discriminator_filters = _filters(self.discriminator)
 
         # losses, optimisers
         if config.policy_update == "trpo":
@@ -591,9 +615,14 @@ class _GAILLoop(TrainingLoop):
 
     def train_on(self, batch: TensorDictBase) -> dict[str, float]:
         self.batches += 1
+        for norm in self.policy_filters:  # Baselines' order: the batch joins ob_rms first
+            norm.update(batch.get(_OBS_KEY))
         preimage = batch.pop(PREIMAGE_KEY, None)
         if preimage is not None:  # drawn by these weights, not yet scored (see make_collector)
             params, dist = self.policy.module
+            if self.policy_filters:  # the draws' Gaussian under the updated statistics
+                with torch.no_grad():
+                    params(batch)
             loc, scale = (batch.get(key) for key in params.out_keys)
             batch.set(dist.log_prob_key, tanh_normal_draw_log_prob(preimage, loc, scale))
         # Not the collector's postproc: torchrl applies that to the collector's reused buffer,
@@ -688,6 +717,10 @@ class _GAILLoop(TrainingLoop):
             groups = {"policy": pairs[chosen]}
             for slot, buffer in self.expert_buffers.items():
                 groups[slot] = _pairs(buffer.sample(), pairs, self.device)
+            if self.discriminator_filters:
+                observations = _filter_sample(groups, self.alpha)
+                for norm in self.discriminator_filters:
+                    norm.update(observations)
             out = self.disc_loss(TensorDict(groups, batch_size=[]))
             self.disc_optimizer.zero_grad()
             out["loss_discriminator"].backward()
@@ -725,7 +758,11 @@ def load_gail(
     """
     weights, config = trained_run(out_dir, POLICY_FILE, GAILConfig, config, trainer="train_gail")
     obs_dim, action_dim = check_continuous_env(env)
-    policy = make_gail_policy(env, config.policy_hidden)
+    # The weights say whether the policy has an observation filter: students saved before the
+    # filter existed have none, whatever the config's default says now.
+    saved = torch.load(weights, map_location="cpu", weights_only=True)
+    normalize = any(key.endswith("stats.mean") for key in saved)
+    policy = make_gail_policy(env, config.policy_hidden, normalize_observations=normalize)
     fits = f"an env with observation size {obs_dim} and action size {action_dim}"
     return load_trained(policy, weights, device, fits=fits)
 
@@ -860,6 +897,29 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
         target_return, state_value, _ = self._critic_loss_inputs(target_return, state_value, None)
         loss_value = distance_loss(target_return, state_value, loss_function=self.loss_critic_type)
         return self.critic_coeff * loss_value, None, None
+
+
+def _filters(*networks: torch.nn.Module) -> list[ObservationNormalizer]:
+    return [m for net in networks for m in net.modules() if isinstance(m, ObservationNormalizer)]
+
+
+def _filter_sample(groups: dict[str, TensorDictBase], alpha: float) -> torch.Tensor:
+    """The observations a discriminator step adds to its filter: the policy pairs and as many
+    expert pairs, ``alpha`` of them from the RL expert and the rest from the human side (the
+    mixture the loss weighs), as Baselines adds its policy and expert minibatches."""
+    policy = groups["policy"].get(_OBS_KEY)
+    n = policy.shape[0]
+    share = {"rl_expert": round(alpha * n)}
+    share["human"] = n - share["rl_expert"]
+    if "rl_expert" not in groups:
+        share["human"] = n
+    if "human" not in groups:
+        share["rl_expert"] = n
+    parts = [policy]
+    for slot in ("rl_expert", "human"):
+        if slot in groups and share[slot] > 0:
+            parts.append(groups[slot].get(_OBS_KEY)[: share[slot]].to(policy.dtype))
+    return torch.cat(parts)
 
 
 def _pairs(sample: TensorDictBase, like: TensorDictBase, device: torch.device) -> TensorDictBase:

@@ -406,6 +406,15 @@ def _torcs() -> tuple[PaperSetting, ...]:
             source="OpenAI Baselines' GAIL default",
             source_value=1,
         ),
+        PaperSetting(
+            "gail.normalize_observations",
+            "GAIL observation filter",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL: running mean and std of the observations in front "
+            "of the policy and value (clipped to +-5, mlp_policy.py ob_rms) and of the "
+            "discriminator (adversary.py obs_rms)",
+            source_value=True,
+        ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(
             "obstacles",

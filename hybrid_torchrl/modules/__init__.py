@@ -18,6 +18,7 @@ from hybrid_torchrl.modules.networks import (
     Discriminator,
     FactoredPolicyNet,
     NatureCNN,
+    ObservationNormalizer,
 )
 from hybrid_torchrl.modules.policies import (
     STUDENT_ACTIONS,
@@ -41,6 +42,7 @@ __all__ = [
     "Discriminator",
     "FactoredPolicyNet",
     "NatureCNN",
+    "ObservationNormalizer",
     "Policy",
     "TanhNormalSampler",
     "UniformRandomPolicy",

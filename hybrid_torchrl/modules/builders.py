@@ -21,6 +21,7 @@ from hybrid_torchrl.modules.networks import (
     DiscretePolicyNet,
     Discriminator,
     FactoredPolicyNet,
+    ObservationNormalizer,
 )
 
 __all__ = [
@@ -146,7 +147,11 @@ def make_ddpg_critic(obs_dim: int, action_dim: int, hidden: Sequence[int]) -> Va
 
 
 def make_gail_policy(
-    env: EnvBase, hidden: Sequence[int], *, init_log_std: float = 0.0
+    env: EnvBase,
+    hidden: Sequence[int],
+    *,
+    init_log_std: float = 0.0,
+    normalize_observations: bool = False,
 ) -> ProbabilisticActor:
     """GAIL's stochastic policy: a tanh-Gaussian over the action's bounds from an MLP (tanh).
 
@@ -158,11 +163,15 @@ def make_gail_policy(
             specs are read.
         hidden: hidden widths.
         init_log_std: initial log standard deviation of the pre-tanh Gaussian.
+        normalize_observations: put an :class:`~hybrid_torchrl.modules.ObservationNormalizer`
+            (clipped to +-5, Baselines' ``obfilter``) in front of the MLP, as the first layer of
+            the parameter module; its statistics change only when a trainer updates them.
     """
     obs_dim = _vector_size(env, _OBS_KEY)
     spec: TensorSpec = env.action_spec_unbatched
     action_dim = int(spec.shape[-1])
     net = nn.Sequential(
+        *_observation_filter(obs_dim, normalize_observations),
         MLP(
             in_features=obs_dim,
             out_features=action_dim,
@@ -182,24 +191,46 @@ def make_gail_policy(
     )
 
 
-def make_gail_value(env: EnvBase, hidden: Sequence[int]) -> ValueOperator:
-    """GAIL's PPO critic ``V(s)`` (an MLP, tanh), writing ``"state_value"``."""
+def make_gail_value(
+    env: EnvBase, hidden: Sequence[int], *, normalize_observations: bool = False
+) -> ValueOperator:
+    """GAIL's critic ``V(s)`` (an MLP, tanh), writing ``"state_value"``; with
+    ``normalize_observations`` behind the same filter as :func:`make_gail_policy`'s (Baselines'
+    value function shares its policy's ``obfilter``)."""
+    obs_dim = _vector_size(env, _OBS_KEY)
     net = MLP(
-        in_features=_vector_size(env, _OBS_KEY),
+        in_features=obs_dim,
         out_features=1,
         num_cells=list(hidden),
         activation_class=nn.Tanh,
     )
+    if normalize_observations:
+        net = nn.Sequential(*_observation_filter(obs_dim, True), net)
     return ValueOperator(net, in_keys=[_OBS_KEY])
 
 
-def make_discriminator(obs_dim: int, action_dim: int, hidden: int) -> TensorDictModule:
-    """The discriminator ``f_w(s, a)`` (two hidden layers), raw logits at ``"d_logits"``."""
+def make_discriminator(
+    obs_dim: int, action_dim: int, hidden: int, *, normalize_observations: bool = False
+) -> TensorDictModule:
+    """The discriminator ``f_w(s, a)`` (two hidden layers), raw logits at ``"d_logits"``; with
+    ``normalize_observations`` its observations pass an unclipped
+    :class:`~hybrid_torchrl.modules.ObservationNormalizer` (Baselines' ``TransitionClassifier``).
+    """
     return TensorDictModule(
-        Discriminator(obs_dim, action_dim, hidden=(hidden, hidden)),
+        Discriminator(
+            obs_dim,
+            action_dim,
+            hidden=(hidden, hidden),
+            normalize_observations=normalize_observations,
+        ),
         in_keys=[_OBS_KEY, _ACTION_KEY],
         out_keys=["d_logits"],
     )
+
+
+def _observation_filter(obs_dim: int, on: bool) -> list[nn.Module]:
+    """Baselines' policy and value ``obfilter``: ``clip((s - mean) / std, -5, 5)``."""
+    return [ObservationNormalizer(obs_dim, clip=5.0)] if on else []
 
 
 def _vector_size(env: EnvBase, key: str) -> int:

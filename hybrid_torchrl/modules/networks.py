@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torchrl.envs.transforms import RunningMeanStd
 from torchrl.modules import MLP
 from torchrl.modules.models.models import DuelingMlpDQNet
 
@@ -381,12 +382,70 @@ class _FloatInput(nn.Module):
         return self.net(x.float())
 
 
-class Discriminator(nn.Module):
-    """GAIL discriminator ``f_w(s, a)``: raw logit ``[*B, 1]``, positive = expert-like."""
+class ObservationNormalizer(nn.Module):
+    """``clip((x - mean) / max(std, min_std), -clip, clip)`` with a running mean and standard
+    deviation: OpenAI Baselines' GAIL observation filter (``RunningMeanStd`` in front of its MLP
+    policy, value function and discriminator).
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (100, 100)) -> None:
+    The statistics are torchrl's :class:`~torchrl.envs.transforms.RunningMeanStd` buffers, so they
+    travel in ``state_dict`` (checkpoints, saved policies) and to a collector's copy of the
+    weights. They change only through :meth:`update`, which the trainer calls with the data the
+    network is about to learn from; the forward pass never updates them, so evaluation and the
+    trust region see a fixed function. ``min_std`` is Baselines' floor (``std`` at least
+    ``sqrt(1e-2)``): an input that never varies, such as a sensor at its limit, stays near 0
+    instead of being scaled up by ``1 / 1e-4``.
+
+    Args:
+        size: the observation's size (the last dimension).
+        clip: bound on the normalised values (Baselines' policy: 5); ``None``: no bound
+            (Baselines' discriminator).
+        min_std: the smallest standard deviation divided by.
+    """
+
+    def __init__(self, size: int, *, clip: float | None = None, min_std: float = 0.1) -> None:
+        super().__init__()
+        if clip is not None and not clip > 0:
+            raise ValueError(f"ObservationNormalizer: clip must be > 0 or None, got {clip!r}")
+        if not min_std > 0:
+            raise ValueError(f"ObservationNormalizer: min_std must be > 0, got {min_std!r}")
+        self.stats = RunningMeanStd((int(size),))
+        self.clip = clip
+        self.min_std = float(min_std)
+
+    @torch.no_grad()
+    def update(self, observations: torch.Tensor) -> None:
+        """Adds ``observations`` (``[*B, size]``) to the running mean and variance."""
+        self.stats.update(observations.reshape(-1, self.stats.mean.shape[-1]))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        std = self.stats.var.sqrt().clamp_min(self.min_std)
+        out = (observation.float() - self.stats.mean) / std
+        return out if self.clip is None else out.clamp(-self.clip, self.clip)
+
+
+class Discriminator(nn.Module):
+    """GAIL discriminator ``f_w(s, a)``: raw logit ``[*B, 1]``, positive = expert-like.
+
+    With ``normalize_observations`` the observation passes an :class:`ObservationNormalizer`
+    (no clip, as Baselines' ``TransitionClassifier``) at ``obs_norm`` before it meets the action.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden: Sequence[int] = (100, 100),
+        *,
+        normalize_observations: bool = False,
+    ) -> None:
         super().__init__()
         self.net = _FloatMLP(obs_dim + action_dim, 1, hidden)
+        # Only present when on, so the weights of a discriminator without it keep their names.
+        if normalize_observations:
+            self.obs_norm = ObservationNormalizer(obs_dim)
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([observation.float(), action.float()], -1))
+        observation = observation.float()
+        if hasattr(self, "obs_norm"):
+            observation = self.obs_norm(observation)
+        return self.net(torch.cat([observation, action.float()], -1))

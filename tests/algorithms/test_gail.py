@@ -34,7 +34,7 @@ from hybrid_torchrl.algorithms.gail import GAILConfig, load_gail, train_gail
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.data.writer import REQUIRED_KEYS
-from hybrid_torchrl.modules import TanhNormalSampler
+from hybrid_torchrl.modules import ObservationNormalizer, TanhNormalSampler
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 
 
@@ -198,6 +198,8 @@ def test_defaults_are_baselines_gail() -> None:
     assert (config.max_kl, config.cg_iters, config.cg_damping) == (0.01, 10, 0.1)
     assert (config.vf_iters, config.vf_lr, config.vf_minibatch_size) == (5, 1e-3, 128)
     assert (config.line_search_steps, config.kl_tolerance, config.fisher_subsample) == (10, 1.5, 5)
+    # ob_rms in front of the policy and value, obs_rms in front of the discriminator
+    assert config.normalize_observations is True
     assert config.policy_update == "ppo"
     # 5e6 frames in batches of 1024, a discriminator step of one minibatch after every 3
     assert config.discriminator_steps == 5_000_000 // 1024 // 3 == 1627
@@ -531,9 +533,9 @@ def test_interrupted_run_resumes_and_refuses_another_alpha(
 
 @pytest.mark.slow
 def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
-    # Measured on this machine (seed 0): random -1203, the last training episodes -468 and the
-    # deterministic policy -237 after 30,720 frames. Other seeds (alpha 0.5) also got under
-    # -600; the margins below leave room for that spread.
+    # Measured on this machine (seed 0): random -1203, the last training episodes -618 and the
+    # deterministic policy -514 after 30,720 frames with Baselines' observation filters (-468
+    # and -237 without them). The margins below leave room for other seeds' spread.
     config = GAILConfig(
         total_frames=30_720,
         num_envs=8,
@@ -710,7 +712,11 @@ def test_batches_are_scored_by_the_weights_that_drew_them(
     # On-policy collectors leave the log-probabilities to train_on, which scores the whole
     # batch; an asynchronous one may hand over a batch of older weights, so its draws keep their
     # own. Either way PPO reads the log-probability of each action under the weights that drew
-    # it: the actor's own TanhNormal at on_batch time (before any update of this batch).
+    # it: the actor's own TanhNormal at on_batch time (before any update of this batch). The
+    # on-policy batches are scored after the observation filter takes them in (Baselines' old
+    # policy is the one after its ob_rms update), so the check holds with the filter on; an
+    # asynchronous batch keeps the log-probabilities of the weights and statistics that drew it,
+    # which on_batch can no longer rebuild once the filter has moved, so that case runs without.
     import hybrid_torchrl.algorithms.loop as loop
 
     samplers, checked = [], []
@@ -731,7 +737,7 @@ def test_batches_are_scored_by_the_weights_that_drew_them(
     monkeypatch.setattr(loop, "make_collector", spy)
     train_gail(
         make_pendulum,
-        small_config(),
+        small_config(normalize_observations=not per_step),
         tmp_path,
         human=experts["human_proxy"],
         alpha=0.0,
@@ -741,6 +747,70 @@ def test_batches_are_scored_by_the_weights_that_drew_them(
     )
     assert [sampler.log_prob for sampler in samplers] == [per_step]
     assert checked == [128, 128]
+
+
+@pytest.mark.parametrize("policy_update", ["trpo", "ppo"])
+def test_the_observation_filters_take_in_each_batch_and_each_discriminator_minibatch(
+    experts, tmp_path: Path, policy_update: str
+) -> None:
+    # Baselines' bookkeeping: the policy's (and value's) filter takes in every collected
+    # observation once, before the policy step; the discriminator's takes in each minibatch's
+    # policy pairs and as many expert pairs, before its step.
+    seen = []
+    config = small_config(policy_update=policy_update)
+    train_gail(
+        make_pendulum,
+        config,
+        tmp_path,
+        rl_expert=experts["rl_expert"],
+        human=experts["human_proxy"],
+        alpha=0.5,
+        progress=False,
+        on_batch=lambda batch, _: seen.append(batch["observation"].reshape(-1, 3).clone()),
+    )
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    policy_state = state["trpo_loss" if policy_update == "trpo" else "ppo_loss"]
+    filters = {
+        key[: -len("stats.mean")]: policy_state[key]
+        for key in policy_state
+        if key.endswith("stats.mean")
+    }
+    assert {key.split(".")[0] for key in filters} == {"actor_network", "critic_network"}
+    observations = torch.cat(seen)
+    assert observations.shape[0] == config.total_frames
+    for prefix, mean in filters.items():
+        count = policy_state[prefix + "stats.count"].item()
+        assert count == pytest.approx(config.total_frames, abs=1e-3), prefix
+        torch.testing.assert_close(mean, observations.mean(0), rtol=0, atol=1e-5)
+    disc = state["disc_loss"]
+    (count_key,) = [key for key in disc if key.endswith("stats.count")]
+    d_batch = config.frames_per_batch // config.d_step
+    pairs = 2 * d_batch * config.d_step * (config.total_frames // config.frames_per_batch)
+    assert disc[count_key].item() == pytest.approx(pairs, abs=1e-3)
+    # the saved policy brings its statistics along
+    policy = load_gail(make_pendulum(1, 0), tmp_path)
+    (norm,) = [m for m in policy.modules() if isinstance(m, ObservationNormalizer)]
+    torch.testing.assert_close(norm.stats.mean, observations.mean(0), rtol=0, atol=1e-5)
+
+
+def test_a_policy_saved_without_the_filter_loads_without_it(experts, tmp_path: Path) -> None:
+    train_gail(
+        make_pendulum,
+        small_config(normalize_observations=False),
+        tmp_path,
+        human=experts["human_proxy"],
+        alpha=0.0,
+        progress=False,
+    )
+    # as a student saved before the option existed: its config.json does not name it
+    config_file = tmp_path / "config.json"
+    saved = json.loads(config_file.read_text())
+    saved.pop("normalize_observations")
+    config_file.write_text(json.dumps(saved))
+    policy = load_gail(make_pendulum(1, 0), tmp_path)
+    assert not any(isinstance(m, ObservationNormalizer) for m in policy.modules())
+    with pytest.raises(ValueError, match=r"normalize_observations must be true or false, got 1"):
+        small_config(normalize_observations=1)
 
 
 def _equal_states(first, second) -> bool:

@@ -1,5 +1,6 @@
 """The factored student head: a distribution over the actions, its direction blind to the past,
-its refusals, and a toy rule it learns that needs both the history and the last frame."""
+its refusals, and a toy rule it learns that needs both the history and the last frame; the
+observation filter of the GAIL networks."""
 
 from __future__ import annotations
 
@@ -13,7 +14,13 @@ from hybrid_torchrl.algorithms.student import StudentConfig
 from hybrid_torchrl.envs.apple.game import NUM_ACTIONS, REST
 from hybrid_torchrl.envs.atari import GOPHER_ACTIONS
 from hybrid_torchrl.envs.atari.constants import NOOP
-from hybrid_torchrl.modules import STUDENT_HEADS, FactoredPolicyNet, make_student
+from hybrid_torchrl.modules import (
+    STUDENT_HEADS,
+    Discriminator,
+    FactoredPolicyNet,
+    ObservationNormalizer,
+    make_student,
+)
 from hybrid_torchrl.modules.networks import KeypointTorso
 from hybrid_torchrl.objectives import DistillMixLoss
 
@@ -164,3 +171,50 @@ def test_keypoints_read_where_a_bright_cell_is():
     assert torso(frames).shape == (2, 3)
     with pytest.raises(ValueError, match="keypoints must be >= 2"):
         KeypointTorso(1, 8, keypoints=1)
+
+
+def test_the_observation_filter_standardises_by_what_it_was_given_and_nothing_else():
+    generator = torch.Generator().manual_seed(0)
+    mean, std = torch.tensor([3.0, -2.0, 0.5]), torch.tensor([2.0, 0.5, 0.0])
+    data = mean + std * torch.randn(4000, 3, generator=generator)
+    norm = ObservationNormalizer(3)
+    for part in data.split(1000):  # in batches, as a trainer adds them
+        norm.update(part)
+    out = norm(data)
+    torch.testing.assert_close(out[:, :2].mean(0), torch.zeros(2), rtol=0, atol=1e-4)
+    torch.testing.assert_close(out[:, :2].std(0, unbiased=False), torch.ones(2), rtol=0, atol=1e-3)
+    # a feature that never varies is divided by the floor (0.1), not by its zero spread
+    torch.testing.assert_close(out[:, 2], torch.zeros(4000), rtol=0, atol=1e-5)
+    shifted = norm(mean + torch.tensor([0.0, 0.0, 0.3]))
+    assert shifted[2].item() == pytest.approx(3.0, abs=1e-4)
+    # the forward pass leaves the statistics alone, and they travel in the state dict
+    before = {k: v.clone() for k, v in norm.state_dict().items()}
+    norm(torch.randn(50, 3))
+    assert all(torch.equal(before[k], v) for k, v in norm.state_dict().items())
+    assert {"stats.mean", "stats.var", "stats.count"} <= set(before)
+    copy = ObservationNormalizer(3)
+    copy.load_state_dict(norm.state_dict())
+    assert torch.equal(copy(data[:10]), norm(data[:10]))
+
+
+def test_the_policy_filter_clips_and_bad_bounds_are_refused():
+    norm = ObservationNormalizer(2, clip=5.0)
+    norm.update(torch.tensor([[0.0, 0.0], [2.0, 2.0]]))  # mean 1, std 1
+    assert norm(torch.tensor([100.0, -100.0])).tolist() == [5.0, -5.0]
+    with pytest.raises(ValueError, match=r"clip must be > 0 or None, got 0"):
+        ObservationNormalizer(2, clip=0)
+    with pytest.raises(ValueError, match=r"min_std must be > 0, got -1"):
+        ObservationNormalizer(2, min_std=-1)
+
+
+def test_the_discriminator_filters_observations_only_when_asked():
+    plain = Discriminator(3, 1, hidden=(4,))
+    filtered = Discriminator(3, 1, hidden=(4,), normalize_observations=True)
+    # without the filter the weights keep the names saved runs hold
+    assert set(plain.state_dict()) == {k for k in filtered.state_dict() if k.startswith("net.")}
+    filtered.load_state_dict({**filtered.state_dict(), **plain.state_dict()})
+    obs, action = torch.randn(5, 3), torch.randn(5, 1)
+    assert torch.equal(filtered(obs, action), plain(obs, action))  # fresh statistics: identity
+    filtered.obs_norm.update(10 + 3 * torch.randn(100, 3))
+    moved = obs * filtered.obs_norm.stats.var.sqrt() + filtered.obs_norm.stats.mean
+    torch.testing.assert_close(filtered(moved, action), plain(obs, action))

@@ -71,6 +71,9 @@ gail:                   # Table IV is empty in our copy of the paper: OpenAI Bas
   policy_hidden: [100, 100]
   gamma: 0.995
   gae_lambda: 0.97
+  # running mean/std of the observations in front of the policy, value and discriminator
+  # (Baselines' gail/mlp_policy.py ob_rms, gail/adversary.py obs_rms)
+  normalize_observations: true
   policy_update: trpo   # the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
   # PPO (Baselines' ppo1 MuJoCo values)
   ppo_epochs: 10

@@ -11,6 +11,7 @@ from torchrl.modules import QValueActor
 
 from hybrid_torchrl.collectors import make_collector
 from hybrid_torchrl.envs.apple import NUM_ACTIONS, STATE_DIM, make_apple_env
+from hybrid_torchrl.modules import ObservationNormalizer
 
 NUM_ENVS = 4
 WORKERS = 2
@@ -61,6 +62,39 @@ def test_sync_collects_from_both_workers_and_takes_new_weights():
         assert torch.all(fresh["action"] == 6)
     finally:
         # Closed here, not left to the garbage collector after the workers are gone.
+        batches.close()
+        collector.shutdown()
+
+
+def test_sync_workers_take_new_observation_filter_statistics():
+    # GAIL's observation filters are buffers, not parameters, and move only in the learner
+    # (ObservationNormalizer.update): the workers act with the learner's statistics only if the
+    # weight push carries buffers too. The Q-network below prefers action 2 when every filtered
+    # feature is at +1 and action 6 when every one is at -1, so the filter's mean alone picks
+    # the action.
+    norm = ObservationNormalizer(STATE_DIM, clip=1.0)
+    net = torch.nn.Linear(STATE_DIM, NUM_ACTIONS)
+    with torch.no_grad():
+        net.weight.zero_()
+        net.bias.zero_()
+        net.weight[2] = 1.0
+        net.weight[6] = -1.0
+        norm.stats.mean.fill_(-1e3)  # every filtered feature at +1
+    spec = make_apple_env(1, obs_type="state").action_spec_unbatched
+    policy = QValueActor(torch.nn.Sequential(norm, net), in_keys=["observation"], spec=spec)
+    make_env = functools.partial(make_apple_env, NUM_ENVS, obs_type="state", seed=0)
+    collector = make_collector(
+        make_env, policy, backend="multiprocess", num_workers=WORKERS, frames_per_batch=64, seed=1
+    )
+    batches = collector.iterator()
+    try:
+        assert torch.all(next(batches)["action"] == 2)
+        with torch.no_grad():
+            norm.stats.mean.fill_(1e3)  # every filtered feature at -1
+        assert torch.all(next(batches)["action"] == 2)  # not pushed yet
+        collector.update_policy_weights_()
+        assert torch.all(next(batches)["action"] == 6)
+    finally:
         batches.close()
         collector.shutdown()
 

@@ -415,6 +415,17 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "discriminator (adversary.py obs_rms)",
             source_value=True,
         ),
+        PaperSetting(
+            "gail_policy_distribution",
+            "GAIL policy: action distribution and initial weights",
+            NOT_STATED,
+            source="not Baselines' GAIL, which the authors ran: its MlpPolicy is a diagonal "
+            "Gaussian on the raw action (its draws go to the env as they are, to be bounded there), the mean's last "
+            "layer starting at normc(0.01) and the hidden layers at normc(1); here torchrl's "
+            "TanhNormal, which keeps every draw inside the bounds with an exact log-probability "
+            "(mode tanh(loc)), and PyTorch's default initialisation. Not yet compared on TORCS",
+            fixed=lambda config: "tanh-squashed Gaussian, PyTorch default init",
+        ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(
             "obstacles",

@@ -68,6 +68,8 @@ from hybrid_torchrl.modules import (
     make_gail_policy,
     make_gail_value,
 )
+from hybrid_torchrl.modules.builders import WEIGHT_INITS
+from hybrid_torchrl.modules.networks import DISCRIMINATOR_ACTIVATIONS
 from hybrid_torchrl.modules.sampler import (
     PREIMAGE_KEY,
     calls_directly,
@@ -115,7 +117,7 @@ class GAILConfig:
     has no content in our copy of the paper, so **the defaults are OpenAI Baselines' GAIL
     defaults, not values read from Table IV**: ``g_step`` 3, ``d_step`` 1, policy entropy
     coefficient 0, discriminator entropy coefficient 1e-3, adversary hidden size 100 (two
-    layers), policy hidden 100x100 (tanh), ``gamma`` 0.995, GAE ``lambda`` 0.97,
+    layers, tanh), policy hidden 100x100 (tanh), Baselines' initial weights, ``gamma`` 0.995, GAE ``lambda`` 0.97,
     ``frames_per_batch`` 1024 (``timesteps_per_batch``), discriminator Adam step 3e-4
     (``d_stepsize``), 5e6 timesteps. Baselines' policy step is TRPO, as the paper's Algorithm 3
     says; its values (the ``trpo_mpi.learn`` call of ``baselines/gail/run_mujoco.py``) are the
@@ -157,6 +159,13 @@ class GAILConfig:
     ``gail/mlp_policy.py``, ``obs_rms`` of ``gail/adversary.py``). The policy's statistics take
     in each batch before its policy step, the discriminator's each minibatch of policy and
     expert-mixture pairs before its step (``gail/trpo_mpi.py``)."""
+    adversary_activation: str = "tanh"
+    """The discriminator's hidden activation, ``"tanh"`` (Baselines' ``TransitionClassifier``:
+    the logit stays bounded far from the data) or ``"relu"``."""
+    weight_init: str = "baselines"
+    """How the policy, value and discriminator start: ``"baselines"`` (Baselines' GAIL: normc
+    rows, the action mean's layer at 0.01, a Glorot-uniform discriminator) or ``"pytorch"``
+    (``nn.Linear``'s own); see :data:`~hybrid_torchrl.modules.builders.WEIGHT_INITS`."""
     policy_update: str = "ppo"
     """The policy step: ``"trpo"`` (the paper's Algorithm 3, step 6; Baselines' TRPO-GAIL) or
     ``"ppo"`` (torchrl's ClipPPOLoss with the PPO fields above)."""
@@ -222,6 +231,15 @@ class GAILConfig:
             raise ValueError(
                 "gail.normalize_observations must be true or false, got "
                 f"{self.normalize_observations!r}"
+            )
+        if self.adversary_activation not in DISCRIMINATOR_ACTIVATIONS:
+            raise ValueError(
+                f"gail.adversary_activation must be one of {sorted(DISCRIMINATOR_ACTIVATIONS)}, "
+                f"got {self.adversary_activation!r}"
+            )
+        if self.weight_init not in WEIGHT_INITS:
+            raise ValueError(
+                f"gail.weight_init must be one of {WEIGHT_INITS}, got {self.weight_init!r}"
             )
         if self.policy_update not in POLICY_UPDATES:
             raise ValueError(
@@ -480,12 +498,23 @@ class _GAILLoop(TrainingLoop):
             config.policy_hidden,
             init_log_std=config.init_log_std,
             normalize_observations=normalize,
+            weight_init=config.weight_init,
         )
         self.policy = policy.to(device)
-        value = make_gail_value(env, config.policy_hidden, normalize_observations=normalize)
+        value = make_gail_value(
+            env,
+            config.policy_hidden,
+            normalize_observations=normalize,
+            weight_init=config.weight_init,
+        )
         value = value.to(device)
         self.discriminator = make_discriminator(
-            obs_dim, action_dim, config.adversary_hidden, normalize_observations=normalize
+            obs_dim,
+            action_dim,
+            config.adversary_hidden,
+            normalize_observations=normalize,
+            activation=config.adversary_activation,
+            weight_init=config.weight_init,
         )
         self.discriminator = self.discriminator.to(device)
         # The policy's and the value's filters see the same data, as Baselines' shared one does.

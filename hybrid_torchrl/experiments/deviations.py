@@ -416,15 +416,30 @@ def _torcs() -> tuple[PaperSetting, ...]:
             source_value=True,
         ),
         PaperSetting(
+            "gail.adversary_activation",
+            "GAIL discriminator hidden activation",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL (adversary.py: tanh hidden layers)",
+            source_value="tanh",
+        ),
+        PaperSetting(
+            "gail.weight_init",
+            "GAIL initial weights",
+            NOT_STATED,
+            source="OpenAI Baselines' GAIL: normc policy and value (mlp_policy.py, the action "
+            "mean's layer at 0.01), Glorot-uniform discriminator (adversary.py's "
+            "fully_connected), zero biases",
+            source_value="baselines",
+        ),
+        PaperSetting(
             "gail_policy_distribution",
-            "GAIL policy: action distribution and initial weights",
+            "GAIL policy's action distribution",
             NOT_STATED,
             source="not Baselines' GAIL, which the authors ran: its MlpPolicy is a diagonal "
-            "Gaussian on the raw action (its draws go to the env as they are, to be bounded there), the mean's last "
-            "layer starting at normc(0.01) and the hidden layers at normc(1); here torchrl's "
-            "TanhNormal, which keeps every draw inside the bounds with an exact log-probability "
-            "(mode tanh(loc)), and PyTorch's default initialisation. Not yet compared on TORCS",
-            fixed=lambda config: "tanh-squashed Gaussian, PyTorch default init",
+            "Gaussian on the raw action (its draws go to the env as they are, to be bounded "
+            "there); here torchrl's TanhNormal, which keeps every draw inside the bounds with an "
+            "exact log-probability (mode tanh(loc)). Not yet compared on TORCS",
+            fixed=lambda config: "tanh-squashed Gaussian",
         ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(

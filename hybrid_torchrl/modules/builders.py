@@ -22,6 +22,7 @@ from hybrid_torchrl.modules.networks import (
     Discriminator,
     FactoredPolicyNet,
     ObservationNormalizer,
+    normc_,
 )
 
 __all__ = [
@@ -36,6 +37,12 @@ __all__ = [
 
 _OBS_KEY = "observation"
 _ACTION_KEY = "action"
+
+WEIGHT_INITS = ("baselines", "pytorch")
+"""How the GAIL networks start: ``"baselines"`` as OpenAI Baselines' GAIL (policy and value:
+``normc`` rows, the action mean's layer at 0.01; discriminator: Glorot-uniform weights, as
+TensorFlow's ``fully_connected``; zero biases throughout), ``"pytorch"`` as ``nn.Linear``
+leaves them."""
 
 
 def make_q_network(
@@ -152,6 +159,7 @@ def make_gail_policy(
     *,
     init_log_std: float = 0.0,
     normalize_observations: bool = False,
+    weight_init: str = "pytorch",
 ) -> ProbabilisticActor:
     """GAIL's stochastic policy: a tanh-Gaussian over the action's bounds from an MLP (tanh).
 
@@ -166,18 +174,23 @@ def make_gail_policy(
         normalize_observations: put an :class:`~hybrid_torchrl.modules.ObservationNormalizer`
             (clipped to +-5, Baselines' ``obfilter``) in front of the MLP, as the first layer of
             the parameter module; its statistics change only when a trainer updates them.
+        weight_init: one of :data:`WEIGHT_INITS`.
     """
+    _check_weight_init(weight_init)
     obs_dim = _vector_size(env, _OBS_KEY)
     spec: TensorSpec = env.action_spec_unbatched
     action_dim = int(spec.shape[-1])
+    mlp = MLP(
+        in_features=obs_dim,
+        out_features=action_dim,
+        num_cells=list(hidden),
+        activation_class=nn.Tanh,
+    )
+    if weight_init == "baselines":
+        _normc_mlp(mlp, last_std=0.01)
     net = nn.Sequential(
         *_observation_filter(obs_dim, normalize_observations),
-        MLP(
-            in_features=obs_dim,
-            out_features=action_dim,
-            num_cells=list(hidden),
-            activation_class=nn.Tanh,
-        ),
+        mlp,
         AddStateIndependentNormalScale(action_dim, init_value=init_log_std),
     )
     module = TensorDictModule(net, in_keys=[_OBS_KEY], out_keys=["loc", "scale"])
@@ -192,11 +205,17 @@ def make_gail_policy(
 
 
 def make_gail_value(
-    env: EnvBase, hidden: Sequence[int], *, normalize_observations: bool = False
+    env: EnvBase,
+    hidden: Sequence[int],
+    *,
+    normalize_observations: bool = False,
+    weight_init: str = "pytorch",
 ) -> ValueOperator:
     """GAIL's critic ``V(s)`` (an MLP, tanh), writing ``"state_value"``; with
     ``normalize_observations`` behind the same filter as :func:`make_gail_policy`'s (Baselines'
-    value function shares its policy's ``obfilter``)."""
+    value function shares its policy's ``obfilter``); ``weight_init`` one of
+    :data:`WEIGHT_INITS`."""
+    _check_weight_init(weight_init)
     obs_dim = _vector_size(env, _OBS_KEY)
     net = MLP(
         in_features=obs_dim,
@@ -204,28 +223,57 @@ def make_gail_value(
         num_cells=list(hidden),
         activation_class=nn.Tanh,
     )
+    if weight_init == "baselines":
+        _normc_mlp(net, last_std=1.0)
     if normalize_observations:
         net = nn.Sequential(*_observation_filter(obs_dim, True), net)
     return ValueOperator(net, in_keys=[_OBS_KEY])
 
 
 def make_discriminator(
-    obs_dim: int, action_dim: int, hidden: int, *, normalize_observations: bool = False
+    obs_dim: int,
+    action_dim: int,
+    hidden: int,
+    *,
+    normalize_observations: bool = False,
+    activation: str = "relu",
+    weight_init: str = "pytorch",
 ) -> TensorDictModule:
     """The discriminator ``f_w(s, a)`` (two hidden layers), raw logits at ``"d_logits"``; with
     ``normalize_observations`` its observations pass an unclipped
     :class:`~hybrid_torchrl.modules.ObservationNormalizer` (Baselines' ``TransitionClassifier``).
+    ``activation``: the hidden layers' (``"tanh"`` in Baselines, see
+    :class:`~hybrid_torchrl.modules.Discriminator`); ``weight_init`` one of
+    :data:`WEIGHT_INITS`.
     """
-    return TensorDictModule(
-        Discriminator(
-            obs_dim,
-            action_dim,
-            hidden=(hidden, hidden),
-            normalize_observations=normalize_observations,
-        ),
-        in_keys=[_OBS_KEY, _ACTION_KEY],
-        out_keys=["d_logits"],
+    _check_weight_init(weight_init)
+    net = Discriminator(
+        obs_dim,
+        action_dim,
+        hidden=(hidden, hidden),
+        normalize_observations=normalize_observations,
+        activation=activation,
     )
+    if weight_init == "baselines":
+        for layer in net.modules():
+            if isinstance(layer, nn.Linear):
+                nn.init.xavier_uniform_(layer.weight)
+                nn.init.zeros_(layer.bias)
+    return TensorDictModule(net, in_keys=[_OBS_KEY, _ACTION_KEY], out_keys=["d_logits"])
+
+
+def _check_weight_init(weight_init: str) -> None:
+    if weight_init not in WEIGHT_INITS:
+        raise ValueError(f"weight_init must be one of {WEIGHT_INITS}, got {weight_init!r}")
+
+
+def _normc_mlp(mlp: nn.Module, *, last_std: float) -> None:
+    """Baselines' MLP policy and value start: hidden layers ``normc(1)``, the last
+    ``normc(last_std)``."""
+    layers = [layer for layer in mlp.modules() if isinstance(layer, nn.Linear)]
+    for layer in layers[:-1]:
+        normc_(layer, 1.0)
+    normc_(layers[-1], last_std)
 
 
 def _observation_filter(obs_dim: int, on: bool) -> list[nn.Module]:

@@ -97,13 +97,14 @@ class _FloatMLP(nn.Module):
         hidden: Sequence[int],
         *,
         dropout: float = 0.0,
+        activation_class: type[nn.Module] = nn.ReLU,
     ) -> None:
         super().__init__()
         self.net = MLP(
             in_features=in_features,
             out_features=out_features,
             num_cells=[int(size) for size in hidden],
-            activation_class=nn.ReLU,
+            activation_class=activation_class,
             dropout=dropout or None,
         )
 
@@ -382,6 +383,19 @@ class _FloatInput(nn.Module):
         return self.net(x.float())
 
 
+@torch.no_grad()
+def normc_(linear: nn.Linear, std: float = 1.0) -> nn.Linear:
+    """OpenAI Baselines' ``normc_initializer``, in place: Gaussian weights with each output
+    unit's row scaled to norm ``std``, and zero biases. Baselines' MLP policy starts its hidden
+    layers and value head at ``std=1`` and the action mean's layer at ``std=0.01``, so every
+    first action is near the mean of the action's range."""
+    weight = torch.randn_like(linear.weight)
+    linear.weight.copy_(weight * (std / weight.norm(dim=1, keepdim=True)))
+    if linear.bias is not None:
+        linear.bias.zero_()
+    return linear
+
+
 class ObservationNormalizer(nn.Module):
     """``clip((x - mean) / max(std, min_std), -clip, clip)`` with a running mean and standard
     deviation: OpenAI Baselines' GAIL observation filter (``RunningMeanStd`` in front of its MLP
@@ -423,11 +437,21 @@ class ObservationNormalizer(nn.Module):
         return out if self.clip is None else out.clamp(-self.clip, self.clip)
 
 
+DISCRIMINATOR_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh}
+"""The discriminator's hidden activations by name."""
+
+
 class Discriminator(nn.Module):
     """GAIL discriminator ``f_w(s, a)``: raw logit ``[*B, 1]``, positive = expert-like.
 
     With ``normalize_observations`` the observation passes an :class:`ObservationNormalizer`
     (no clip, as Baselines' ``TransitionClassifier``) at ``obs_norm`` before it meets the action.
+
+    ``activation`` names the hidden layers' activation (:data:`DISCRIMINATOR_ACTIVATIONS`).
+    Baselines' ``TransitionClassifier`` uses ``"tanh"``: each hidden unit is bounded, so far from
+    the data the logit levels off at most ``sum |w_out| + |b_out|`` from zero. With ``"relu"``
+    the logit is piecewise linear and keeps growing along any direction it grows at the data's
+    edge, and so does the reward ``-log(1 - D)``, say for speeds beyond any demonstrated.
     """
 
     def __init__(
@@ -437,9 +461,20 @@ class Discriminator(nn.Module):
         hidden: Sequence[int] = (100, 100),
         *,
         normalize_observations: bool = False,
+        activation: str = "relu",
     ) -> None:
         super().__init__()
-        self.net = _FloatMLP(obs_dim + action_dim, 1, hidden)
+        if activation not in DISCRIMINATOR_ACTIVATIONS:
+            raise ValueError(
+                f"Discriminator: activation must be one of {sorted(DISCRIMINATOR_ACTIVATIONS)}, "
+                f"got {activation!r}"
+            )
+        self.net = _FloatMLP(
+            obs_dim + action_dim,
+            1,
+            hidden,
+            activation_class=DISCRIMINATOR_ACTIVATIONS[activation],
+        )
         # Only present when on, so the weights of a discriminator without it keep their names.
         if normalize_observations:
             self.obs_norm = ObservationNormalizer(obs_dim)

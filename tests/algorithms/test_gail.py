@@ -200,6 +200,8 @@ def test_defaults_are_baselines_gail() -> None:
     assert (config.line_search_steps, config.kl_tolerance, config.fisher_subsample) == (10, 1.5, 5)
     # ob_rms in front of the policy and value, obs_rms in front of the discriminator
     assert config.normalize_observations is True
+    # gail/adversary.py's tanh layers; mlp_policy.py's normc and fully_connected's Glorot starts
+    assert (config.adversary_activation, config.weight_init) == ("tanh", "baselines")
     assert config.policy_update == "ppo"
     # 5e6 frames in batches of 1024, a discriminator step of one minibatch after every 3
     assert config.discriminator_steps == 5_000_000 // 1024 // 3 == 1627
@@ -220,6 +222,11 @@ def test_defaults_are_baselines_gail() -> None:
         ({"cg_iters": 0}, r"cg_iters must be a positive int, got 0"),
         ({"policy_update": "trpo", "vf_minibatch_size": 256}, "vf_minibatch_size"),
         ({"policy_update": "trpo", "policy_entropy_coef": 0.01}, "policy_entropy_coef"),
+        (
+            {"adversary_activation": "sigmoid"},
+            r"adversary_activation must be one of \['relu', 'tanh'\], got 'sigmoid'",
+        ),
+        ({"weight_init": "he"}, r"weight_init must be one of \('baselines', 'pytorch'\), got 'he'"),
     ],
 )
 def test_config_rejects_bad_values(overrides, message) -> None:

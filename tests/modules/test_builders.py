@@ -190,6 +190,71 @@ def test_gail_policy_value_and_discriminator():
     torch.testing.assert_close(logits, by_hand)
 
 
+def test_a_tanh_discriminator_levels_off_far_from_the_data_and_a_relu_one_does_not():
+    # Baselines' tanh hidden layers bound the logit by sum |w_out| + |b_out|, however far an
+    # input lies from the data (a speed no one drove); ReLU's logit is piecewise linear there.
+    torch.manual_seed(0)
+    pairs = TensorDict({"observation": torch.randn(4, 3), "action": torch.rand(4, 2)}, [4])
+    far = pairs.clone()
+    far["observation"] = pairs["observation"] * 1e4
+    for activation, bounded in (("tanh", True), ("relu", False)):
+        disc = make_discriminator(3, 2, 16, activation=activation)
+        hidden = disc.module.net.net
+        assert [type(m) for m in hidden if not isinstance(m, nn.Linear)] == [
+            nn.Tanh if bounded else nn.ReLU
+        ] * 2
+        last = hidden[-1]
+        bound = last.weight.abs().sum() + last.bias.abs().sum()
+        near, away = disc(pairs.clone())["d_logits"], disc(far.clone())["d_logits"]
+        assert bool((away.abs() <= bound + 1e-5).all()) is bounded
+        if not bounded:  # grows with the distance: a thousand times as far, about as much more
+            assert away.abs().max() > 100 * near.abs().max()
+    with pytest.raises(
+        ValueError, match=r"activation must be one of \['relu', 'tanh'\], got 'gelu'"
+    ):
+        make_discriminator(3, 2, 16, activation="gelu")
+
+
+def test_baselines_weight_init_is_normc_for_policy_and_value_and_glorot_for_the_discriminator():
+    env = continuous_env()
+    policy = make_gail_policy(env, [16, 16], weight_init="baselines")
+    value = make_gail_value(env, [16, 16], weight_init="baselines")
+    disc = make_discriminator(3, 2, 16, weight_init="baselines")
+
+    def linears(module):
+        return [m for m in module.modules() if isinstance(m, nn.Linear)]
+
+    def row_norms(layer):
+        return layer.weight.norm(dim=1)
+
+    *hidden, mean = linears(policy)
+    for layer in hidden + linears(value):
+        torch.testing.assert_close(row_norms(layer), torch.ones(layer.out_features))
+    torch.testing.assert_close(row_norms(mean), torch.full((2,), 0.01))
+    for layer in linears(disc):  # Glorot-uniform: within +-sqrt(6 / (fan_in + fan_out))
+        limit = (6 / (layer.in_features + layer.out_features)) ** 0.5
+        assert layer.weight.abs().max() <= limit
+        assert layer.weight.abs().max() > 0.8 * limit
+    for layer in linears(policy) + linears(value) + linears(disc):
+        assert torch.equal(layer.bias, torch.zeros_like(layer.bias))
+    # the first actions sit near the middle of the action's range
+    out = policy(TensorDict({"observation": torch.randn(64, 3)}, [64]))
+    assert out["loc"].abs().max() < 0.05
+    # PyTorch's own start is another: rows of other norms, biases not zero
+    torch_mean = linears(make_gail_policy(env, [16, 16], weight_init="pytorch"))[-1]
+    assert not torch.allclose(row_norms(torch_mean), torch.full((2,), 0.01))
+    assert torch_mean.bias.abs().sum() > 0
+    for build in (
+        lambda: make_gail_policy(env, [16], weight_init="xavier"),
+        lambda: make_gail_value(env, [16], weight_init="xavier"),
+        lambda: make_discriminator(3, 2, 16, weight_init="xavier"),
+    ):
+        with pytest.raises(
+            ValueError, match=r"weight_init must be one of \('baselines', 'pytorch'\), got 'xavier'"
+        ):
+            build()
+
+
 @pytest.mark.parametrize("shape", [(4, 36, 30), (2, 3)])
 def test_bad_observation_shapes_are_refused(shape):
     with pytest.raises(ValueError, match="obs_shape|square"):

@@ -68,12 +68,16 @@ gail:                   # Table IV is empty in our copy of the paper: OpenAI Bas
   d_lr: 3.0e-4
   d_entropy_coef: 1.0e-3
   adversary_hidden: 100
+  adversary_activation: tanh   # Baselines' gail/adversary.py: tanh hidden layers
   policy_hidden: [100, 100]
   gamma: 0.995
   gae_lambda: 0.97
   # running mean/std of the observations in front of the policy, value and discriminator
   # (Baselines' gail/mlp_policy.py ob_rms, gail/adversary.py obs_rms)
   normalize_observations: true
+  # Baselines' starting weights: normc policy and value (the action mean's layer at 0.01),
+  # Glorot-uniform discriminator, zero biases
+  weight_init: baselines
   policy_update: trpo   # the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
   # PPO (Baselines' ppo1 MuJoCo values)
   ppo_epochs: 10

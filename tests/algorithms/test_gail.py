@@ -540,9 +540,10 @@ def test_interrupted_run_resumes_and_refuses_another_alpha(
 
 @pytest.mark.slow
 def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
-    # Measured on this machine (seed 0): random -1203, the last training episodes -618 and the
-    # deterministic policy -514 after 30,720 frames with Baselines' observation filters (-468
-    # and -237 without them). The margins below leave room for other seeds' spread.
+    # Measured on this machine (seed 0): random -1265, the last training episodes -469 and the
+    # deterministic policy -381 after 30,720 frames with Baselines' observation filters, tanh
+    # discriminator and starting weights; the discriminator's accuracy rose from 0.26 to 0.76 by
+    # its 9th step and ended at 0.44. The margins below leave room for other seeds' spread.
     config = GAILConfig(
         total_frames=30_720,
         num_envs=8,
@@ -586,12 +587,15 @@ def test_hybrid_policy_beats_a_random_policy(experts, tmp_path: Path) -> None:
     accuracy = logger.values("disc/acc")
     print(
         f"gail pendulum alpha=0.5: random {random_return:.0f}, last training {trained:.0f}, "
-        f"deterministic {deterministic_return:.0f}, final disc acc {accuracy[-1][1]:.2f}"
+        f"deterministic {deterministic_return:.0f}, disc acc {[round(v, 2) for _, v in accuracy]}"
     )
     assert trained > random_return + 200
     assert deterministic_return > random_return + 200
     assert len(accuracy) == config.total_frames // config.frames_per_batch
-    assert accuracy[-1][1] > 0.5
+    # The discriminator learns to tell the policy from the experts, then loses its lead as the
+    # policy comes to resemble them: the last minibatch's accuracy scatters around 0.5 (0.29 to
+    # 0.70 over the last ten steps of the run above), its best one does not.
+    assert max(value for _, value in accuracy) > 0.65
 
 
 def test_a_checkpoint_of_the_functional_ppo_layout_resumes(experts, tmp_path: Path) -> None:

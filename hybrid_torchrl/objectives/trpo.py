@@ -461,12 +461,14 @@ def _per_sample(values: torch.Tensor, batch_dims: int) -> torch.Tensor:
 
 
 def _entropy(dist: d.Distribution) -> torch.Tensor | None:
-    # torch distributions without an analytic entropy (TanhNormal) raise NotImplementedError;
-    # the diagnostic is then left out.
-    try:
-        return _per_sample(dist.entropy(), 1)
-    except NotImplementedError:
+    """The per-sample entropy, or ``None`` for a distribution with no closed form (a
+    transformed one such as TanhNormal): the diagnostic is then left out."""
+    base = dist
+    while isinstance(base, d.Independent):
+        base = base.base_dist
+    if type(base).entropy is d.Distribution.entropy:
         return None
+    return _per_sample(dist.entropy(), 1)
 
 
 def _flat(grads: Sequence[torch.Tensor | None], params: Sequence[torch.Tensor]) -> torch.Tensor:

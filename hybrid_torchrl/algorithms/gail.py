@@ -8,7 +8,8 @@ reward the policy sees is :math:`-\log(1 - D(s, a)) = \mathrm{softplus}(f_w(s, a
 episode sums (torchrl's :class:`~torchrl.envs.transforms.RewardSum`, inside the env, so before the
 discriminator overwrites anything) give ``train/score/*``. torchrl's
 :class:`~torchrl.objectives.value.GAE` and the policy step then update a
-:class:`~torchrl.modules.ProbabilisticActor` (tanh-squashed Gaussian) on that batch, and every
+:class:`~torchrl.modules.ProbabilisticActor` (a tanh-squashed or, as Baselines', a plain Gaussian:
+``config.policy_distribution``) on that batch, and every
 ``g_step`` batches the discriminator takes ``d_step`` Adam steps of
 :class:`~hybrid_torchrl.objectives.MixedGAILLoss` on (policy pairs of the latest batch, rl_expert
 pairs, human pairs sampled from the datasets' replay buffers): ``alpha = 0`` is plain GAIL on human
@@ -62,21 +63,21 @@ from hybrid_torchrl.algorithms.loop import Stateful, TrainingLoop
 from hybrid_torchrl.collectors import CollectorConfig, EpisodeRewardSum
 from hybrid_torchrl.data import DatasetView, ExpertDataset
 from hybrid_torchrl.modules import (
+    GaussianSampler,
     ObservationNormalizer,
-    TanhNormalSampler,
     make_discriminator,
     make_gail_policy,
     make_gail_value,
 )
-from hybrid_torchrl.modules.builders import WEIGHT_INITS
+from hybrid_torchrl.modules.builders import POLICY_DISTRIBUTIONS, WEIGHT_INITS
 from hybrid_torchrl.modules.networks import DISCRIMINATOR_ACTIVATIONS
 from hybrid_torchrl.modules.sampler import (
     PREIMAGE_KEY,
     calls_directly,
-    check_tanh_normal_actor,
-    tanh_normal_draw_log_prob,
-    tanh_normal_log_prob,
-    tanh_normal_params,
+    check_gaussian_actor,
+    gaussian_draw_log_prob,
+    gaussian_log_prob,
+    gaussian_params,
 )
 from hybrid_torchrl.objectives import DiscriminatorReward, MixedGAILLoss, TRPOLoss
 from hybrid_torchrl.objectives.common import check_alpha
@@ -166,6 +167,14 @@ class GAILConfig:
     """How the policy, value and discriminator start: ``"baselines"`` (Baselines' GAIL: normc
     rows, the action mean's layer at 0.01, a Glorot-uniform discriminator) or ``"pytorch"``
     (``nn.Linear``'s own); see :data:`~hybrid_torchrl.modules.builders.WEIGHT_INITS`."""
+    policy_distribution: str = "tanh_normal"
+    """The policy's action distribution: ``"tanh_normal"`` (a tanh-squashed Gaussian, every draw
+    inside the action's bounds) or ``"normal"`` (Baselines' ``DiagGaussianPdType`` on the raw
+    action: the env clips the draws, the discriminator sees them raw, and the deterministic
+    action is the mean clipped to the bounds); see
+    :data:`~hybrid_torchrl.modules.builders.POLICY_DISTRIBUTIONS`. The default is not
+    Baselines': students trained before the choice existed are tanh-Gaussians, and their saved
+    configs, which lack the field, load with it."""
     policy_update: str = "ppo"
     """The policy step: ``"trpo"`` (the paper's Algorithm 3, step 6; Baselines' TRPO-GAIL) or
     ``"ppo"`` (torchrl's ClipPPOLoss with the PPO fields above)."""
@@ -241,6 +250,11 @@ class GAILConfig:
             raise ValueError(
                 f"gail.weight_init must be one of {WEIGHT_INITS}, got {self.weight_init!r}"
             )
+        if self.policy_distribution not in POLICY_DISTRIBUTIONS:
+            raise ValueError(
+                f"gail.policy_distribution must be one of {POLICY_DISTRIBUTIONS}, got "
+                f"{self.policy_distribution!r}"
+            )
         if self.policy_update not in POLICY_UPDATES:
             raise ValueError(
                 f"gail.policy_update must be one of {POLICY_UPDATES}, got {self.policy_update!r}"
@@ -275,11 +289,12 @@ class GAILConfig:
                     f"gail.vf_minibatch_size ({self.vf_minibatch_size}) must be <= "
                     f"gail.frames_per_batch ({self.frames_per_batch})"
                 )
-            if self.policy_entropy_coef > 0:
+            if self.policy_entropy_coef > 0 and self.policy_distribution == "tanh_normal":
                 raise ValueError(
-                    f"gail.policy_entropy_coef must be 0 with policy_update 'trpo', got "
-                    f"{self.policy_entropy_coef}: the tanh-Gaussian policy has no analytic "
-                    "entropy for TRPO's surrogate (Baselines' GAIL uses 0)"
+                    f"gail.policy_entropy_coef must be 0 with policy_update 'trpo' and "
+                    f"policy_distribution 'tanh_normal', got {self.policy_entropy_coef}: the "
+                    "tanh-Gaussian policy has no analytic entropy for TRPO's surrogate "
+                    "(Baselines' GAIL uses 0)"
                 )
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"gail.max_grad_norm must be > 0 or None, got {self.max_grad_norm}")
@@ -464,6 +479,15 @@ class _GAILLoop(TrainingLoop):
                 f"call has policy_update={self.config.policy_update!r}. Use another out_dir (the "
                 "existing checkpoint is left untouched)."
             )
+        # ... and tanh-Gaussian ones.
+        distribution = state.get("policy_distribution", "tanh_normal")
+        if distribution != self.config.policy_distribution:
+            raise ValueError(
+                f"{self.checkpoint_file} belongs to a run with policy_distribution="
+                f"{distribution!r}; this call has policy_distribution="
+                f"{self.config.policy_distribution!r}. Use another out_dir (the existing "
+                "checkpoint is left untouched)."
+            )
 
     def build(self) -> None:
         config, device = self.config, self.device
@@ -499,6 +523,7 @@ class _GAILLoop(TrainingLoop):
             init_log_std=config.init_log_std,
             normalize_observations=normalize,
             weight_init=config.weight_init,
+            distribution=config.policy_distribution,
         )
         self.policy = policy.to(device)
         value = make_gail_value(
@@ -533,6 +558,7 @@ class _GAILLoop(TrainingLoop):
                 kl_tolerance=config.kl_tolerance,
                 normalize_advantage=config.normalize_advantage,
                 fisher_subsample=config.fisher_subsample,
+                entropy_coeff=config.policy_entropy_coef,
             )
             # The policy moves by TRPO's step; Adam trains the value function only.
             self.critic_optimizer = fused_adam(value.parameters(), lr=config.vf_lr)
@@ -540,7 +566,7 @@ class _GAILLoop(TrainingLoop):
             ppo_kwargs: dict[str, Any] = {"entropy_bonus": config.policy_entropy_coef > 0}
             if config.policy_entropy_coef > 0:
                 ppo_kwargs["entropy_coeff"] = config.policy_entropy_coef
-            self.ppo_loss = _TanhNormalClipPPOLoss(
+            self.ppo_loss = _GaussianClipPPOLoss(
                 self.policy,
                 value,
                 clip_epsilon=config.clip_epsilon,
@@ -613,6 +639,7 @@ class _GAILLoop(TrainingLoop):
             "alpha": self.alpha,
             "sources": self.sources,
             "policy_update": self.config.policy_update,
+            "policy_distribution": self.config.policy_distribution,
         }
 
     def make_collector(self, remaining_frames: int) -> BaseCollector:
@@ -624,10 +651,10 @@ class _GAILLoop(TrainingLoop):
         # in one vectorised pass. An asynchronous collector's batch may come from older
         # weights: its draws keep their own log-probabilities, which PPO's ratio needs.
         on_policy = backend.backend == "single" or backend.sync
-        # The same draws as the actor's TanhNormal, without building a distribution per step;
-        # GAE and the scores find episode ends by "done", so no trajectory ids either.
+        # The same draws as the actor's distribution, without building one per step; GAE and
+        # the scores find episode ends by "done", so no trajectory ids either.
         collector = self.training_collector(
-            TanhNormalSampler(self.policy, log_prob=not on_policy),
+            GaussianSampler(self.policy, log_prob=not on_policy),
             remaining_frames,
             frames_per_batch=config.frames_per_batch,
             track_traj_ids=False,
@@ -653,7 +680,10 @@ class _GAILLoop(TrainingLoop):
                 with torch.no_grad():
                     params(batch)
             loc, scale = (batch.get(key) for key in params.out_keys)
-            batch.set(dist.log_prob_key, tanh_normal_draw_log_prob(preimage, loc, scale))
+            squash = self.config.policy_distribution == "tanh_normal"
+            batch.set(
+                dist.log_prob_key, gaussian_draw_log_prob(preimage, loc, scale, squash=squash)
+            )
         # Not the collector's postproc: torchrl applies that to the collector's reused buffer,
         # where the first batch's ("next", "env_reward") would survive and DiscriminatorReward,
         # which keeps an existing env reward, would never renew it.
@@ -771,8 +801,8 @@ def load_gail(
 ) -> ProbabilisticActor:
     """The trained stochastic policy from ``out_dir/policy.pt``, in eval mode.
 
-    Wrap it in :func:`~hybrid_torchrl.modules.deterministic_policy` for its mode (``tanh(loc)``)
-    or in :func:`~hybrid_torchrl.modules.sampling_policy` to sample its actions (human-like
+    Wrap it in :func:`~hybrid_torchrl.modules.deterministic_policy` for its mode (``tanh(loc)``,
+    or a plain Gaussian's ``loc`` clipped to the action's bounds) or in :func:`~hybrid_torchrl.modules.sampling_policy` to sample its actions (human-like
     variability).
 
     Args:
@@ -791,7 +821,12 @@ def load_gail(
     # filter existed have none, whatever the config's default says now.
     saved = torch.load(weights, map_location="cpu", weights_only=True)
     normalize = any(key.endswith("stats.mean") for key in saved)
-    policy = make_gail_policy(env, config.policy_hidden, normalize_observations=normalize)
+    policy = make_gail_policy(
+        env,
+        config.policy_hidden,
+        normalize_observations=normalize,
+        distribution=config.policy_distribution,
+    )
     fits = f"an env with observation size {obs_dim} and action size {action_dim}"
     return load_trained(policy, weights, device, fits=fits)
 
@@ -817,14 +852,15 @@ def _as_is(env: EnvBase) -> EnvBase:
     return env
 
 
-class _TanhNormalClipPPOLoss(ClipPPOLoss):
+class _GaussianClipPPOLoss(ClipPPOLoss):
     """torchrl's ClipPPOLoss, with the current policy's log-probabilities of the stored actions
-    computed by :func:`~hybrid_torchrl.modules.sampler.tanh_normal_log_prob`.
+    computed by :func:`~hybrid_torchrl.modules.sampler.gaussian_log_prob`.
 
     ``ClipPPOLoss`` asks the actor for its distribution at every minibatch and scores the
-    actions with it: a ``TanhNormal`` built through tensordict's ``get_dist`` (an ``Independent``
-    ``Normal`` inside a ``TransformedDistribution``, broadcasting and transform caches) whose
-    only use here is ``log_prob``. That machinery is about a quarter of the Python calls of
+    actions with it: a ``TanhNormal`` (or ``IndependentNormal``) built through tensordict's
+    ``get_dist`` (an ``Independent`` ``Normal``, for the first inside a
+    ``TransformedDistribution``, broadcasting and transform caches) whose only use here is
+    ``log_prob``. That machinery is about a quarter of the Python calls of
     the loss's forward (some 300 of 1,150 a minibatch) on GAIL's small networks. The same
     operations on the actor's ``loc`` and ``scale`` give the same log-probabilities and
     gradients bit for bit. ``_get_cur_log_prob`` is the hook torchrl's PPO losses name for
@@ -832,7 +868,7 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
 
     For the same reason of per-minibatch Python on small networks, the actor's and critic's
     networks are called on their inputs without their ``TensorDictModule`` plumbing
-    (:func:`~hybrid_torchrl.modules.sampler.tanh_normal_params`), and ``forward`` computes
+    (:func:`~hybrid_torchrl.modules.sampler.gaussian_params`), and ``forward`` computes
     ClipPPOLoss's objective, clipping, advantage normalisation and critic loss with torchrl's
     operations and helpers but without the diagnostics nothing here reads (see ``forward``).
     The losses, clip fraction and approximate KL are torchrl's bit for bit, and so are their
@@ -842,19 +878,20 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
     """
 
     def __init__(self, actor_network: ProbabilisticActor, *args: Any, **kwargs: Any) -> None:
-        check_tanh_normal_actor(actor_network, "the GAIL trainer's PPO loss")
+        squash = check_gaussian_actor(actor_network, "the GAIL trainer's PPO loss")
         super().__init__(actor_network, *args, **kwargs)
+        self.squash = squash
 
     def _get_cur_log_prob(
         self, tensordict: TensorDictBase, params: TensorDictBase | None = None
     ) -> tuple[torch.Tensor, Any, bool]:
         if params is not None or self.functional or self.entropy_bonus:
             return super()._get_cur_log_prob(tensordict, params)
-        loc, scale = tanh_normal_params(self.actor_network, tensordict)
+        loc, scale = gaussian_params(self.actor_network, tensordict)
         action = tensordict.get(self.tensor_keys.action)
         if action.requires_grad:
             raise RuntimeError(f"tensordict stored {self.tensor_keys.action} requires grad.")
-        log_prob = tanh_normal_log_prob(loc, scale, action)
+        log_prob = gaussian_log_prob(loc, scale, action, squash=self.squash)
         # No distribution: ClipPPOLoss reads it for the entropy bonus alone, which is off here.
         return log_prob, None, False
 
@@ -908,7 +945,7 @@ class _TanhNormalClipPPOLoss(ClipPPOLoss):
     def loss_critic(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, None, None]:
         # ClipPPOLoss.loss_critic without value clipping, separate losses, the explained
         # variance or functional parameters: the critic's network called on its inputs (see
-        # tanh_normal_params), then torchrl's distance loss times critic_coeff, as torchrl
+        # gaussian_params), then torchrl's distance loss times critic_coeff, as torchrl
         # computes it. The state value is not written back into the minibatch, which nothing
         # reads afterwards.
         critic = self.critic_network

@@ -432,14 +432,14 @@ def _torcs() -> tuple[PaperSetting, ...]:
             source_value="baselines",
         ),
         PaperSetting(
-            "gail_policy_distribution",
+            "gail.policy_distribution",
             "GAIL policy's action distribution",
             NOT_STATED,
-            source="not Baselines' GAIL, which the authors ran: its MlpPolicy is a diagonal "
-            "Gaussian on the raw action (its draws go to the env as they are, to be bounded "
-            "there); here torchrl's TanhNormal, which keeps every draw inside the bounds with an "
-            "exact log-probability (mode tanh(loc)). Not yet compared on TORCS",
-            fixed=lambda config: "tanh-squashed Gaussian",
+            source="OpenAI Baselines' GAIL, which the authors ran: its MlpPolicy is a diagonal "
+            "Gaussian on the raw action (DiagGaussianPdType), whose draws go to the env and the "
+            "discriminator as they are and are clipped by the env; mode: the mean, clipped. "
+            "tanh_normal: torchrl's TanhNormal, every draw inside the bounds",
+            source_value="normal",
         ),
         PaperSetting("hybrid_alpha", "Trade-off alpha (section IV-C)", 0.5),
         PaperSetting(

@@ -31,7 +31,7 @@ from hybrid_torchrl.modules.policies import (
     sampling_student,
     student_policy,
 )
-from hybrid_torchrl.modules.sampler import TanhNormalSampler
+from hybrid_torchrl.modules.sampler import GaussianSampler
 
 __all__ = [
     "CNN_LAYOUTS",
@@ -44,7 +44,7 @@ __all__ = [
     "NatureCNN",
     "ObservationNormalizer",
     "Policy",
-    "TanhNormalSampler",
+    "GaussianSampler",
     "UniformRandomPolicy",
     "deterministic_policy",
     "greedy_student",

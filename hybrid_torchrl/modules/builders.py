@@ -14,7 +14,14 @@ from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
-from torchrl.modules import MLP, ProbabilisticActor, QValueActor, TanhNormal, ValueOperator
+from torchrl.modules import (
+    MLP,
+    IndependentNormal,
+    ProbabilisticActor,
+    QValueActor,
+    TanhNormal,
+    ValueOperator,
+)
 
 from hybrid_torchrl.modules.networks import (
     STUDENT_HEADS,
@@ -43,6 +50,12 @@ WEIGHT_INITS = ("baselines", "pytorch")
 ``normc`` rows, the action mean's layer at 0.01; discriminator: Glorot-uniform weights, as
 TensorFlow's ``fully_connected``; zero biases throughout), ``"pytorch"`` as ``nn.Linear``
 leaves them."""
+
+POLICY_DISTRIBUTIONS = ("tanh_normal", "normal")
+"""GAIL's action distribution: ``"tanh_normal"``, a Gaussian squashed by ``tanh`` into the
+action's bounds (torchrl's ``TanhNormal``), or ``"normal"``, Baselines' plain Gaussian on the
+raw action (torchrl's ``IndependentNormal``), whose draws the env clips to its bounds and whose
+mean is clipped by the actor's ``safe`` projection when it acts deterministically."""
 
 
 def make_q_network(
@@ -160,11 +173,17 @@ def make_gail_policy(
     init_log_std: float = 0.0,
     normalize_observations: bool = False,
     weight_init: str = "pytorch",
+    distribution: str = "tanh_normal",
 ) -> ProbabilisticActor:
-    """GAIL's stochastic policy: a tanh-Gaussian over the action's bounds from an MLP (tanh).
+    """GAIL's stochastic policy: a Gaussian from an MLP (tanh), tanh-squashed into the action's
+    bounds or plain (Baselines'), as ``distribution`` says.
 
     The standard deviation is state-independent (a learned vector), as in Baselines' MLP policy.
-    Writes ``"loc"``, ``"scale"``, ``"action"`` and the action's log-probability.
+    Writes ``"loc"``, ``"scale"``, ``"action"`` and the action's log-probability. A plain
+    Gaussian's actor is ``safe``: whatever it returns through its own forward (its mean when it
+    acts deterministically, a draw under ``sampling_policy``) is clipped to the action's bounds,
+    the action the env applies; training's draws (:class:`~hybrid_torchrl.modules.GaussianSampler`)
+    stay raw, as Baselines' policy feeds them to its discriminator and its env.
 
     Args:
         env: an env with a flat ``"observation"`` and a bounded continuous ``"action"``; only its
@@ -175,8 +194,13 @@ def make_gail_policy(
             (clipped to +-5, Baselines' ``obfilter``) in front of the MLP, as the first layer of
             the parameter module; its statistics change only when a trainer updates them.
         weight_init: one of :data:`WEIGHT_INITS`.
+        distribution: one of :data:`POLICY_DISTRIBUTIONS`.
     """
     _check_weight_init(weight_init)
+    if distribution not in POLICY_DISTRIBUTIONS:
+        raise ValueError(
+            f"distribution must be one of {POLICY_DISTRIBUTIONS}, got {distribution!r}"
+        )
     obs_dim = _vector_size(env, _OBS_KEY)
     spec: TensorSpec = env.action_spec_unbatched
     action_dim = int(spec.shape[-1])
@@ -194,6 +218,15 @@ def make_gail_policy(
         AddStateIndependentNormalScale(action_dim, init_value=init_log_std),
     )
     module = TensorDictModule(net, in_keys=[_OBS_KEY], out_keys=["loc", "scale"])
+    if distribution == "normal":
+        return ProbabilisticActor(
+            module,
+            in_keys=["loc", "scale"],
+            spec=spec,
+            distribution_class=IndependentNormal,
+            return_log_prob=True,
+            safe=True,
+        )
     return ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],

@@ -39,7 +39,8 @@ def deterministic_policy(module: TensorDictModuleBase) -> Policy:
 
     Exploration modules (epsilon-greedy, Ornstein-Uhlenbeck, Gaussian noise) step aside and a
     :class:`~torchrl.modules.ProbabilisticActor` returns its distribution's deterministic action:
-    DQN's greedy action, DDPG's ``mu(s)``, ``tanh(loc)`` for GAIL's tanh-Gaussian.
+    DQN's greedy action, DDPG's ``mu(s)``, ``tanh(loc)`` for GAIL's tanh-Gaussian and the
+    mean clipped to the bounds for its plain Gaussian (a ``safe`` actor's projection).
     """
 
     def policy(tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,12 +1,17 @@
-r"""A tanh-Gaussian actor's draws in plain tensor operations, for collecting on-policy batches.
+r"""A Gaussian actor's draws in plain tensor operations, for collecting on-policy batches.
 
-A :class:`~torchrl.modules.ProbabilisticActor` over a :class:`~torchrl.modules.TanhNormal`
-builds a ``torch.distributions`` object at every step (an ``Independent`` ``Normal``, a
-``TransformedDistribution``, argument broadcasting, the transforms' caches) to draw one action.
-With one env and a small MLP that machinery, not the network, is most of a collection step.
-:class:`TanhNormalSampler` draws the same action with the same log-probability from the same
-parameters with a handful of tensor operations. :func:`tanh_normal_log_prob` does the same for
-the log-probability a PPO loss asks of such an actor for stored actions.
+A :class:`~torchrl.modules.ProbabilisticActor` over a :class:`~torchrl.modules.TanhNormal` or an
+:class:`~torchrl.modules.IndependentNormal` builds a ``torch.distributions`` object at every
+step (an ``Independent`` ``Normal``, for the first a ``TransformedDistribution`` too, argument
+broadcasting, the transforms' caches) to draw one action. With one env and a small MLP that
+machinery, not the network, is most of a collection step. :class:`GaussianSampler` draws the
+same action with the same log-probability from the same parameters with a handful of tensor
+operations. :func:`gaussian_log_prob` does the same for the log-probability a PPO loss asks of
+such an actor for stored actions.
+
+GAIL's policy is one of the two (:func:`~hybrid_torchrl.modules.make_gail_policy`): a
+tanh-squashed Gaussian, whose every draw lies inside the action's bounds, or Baselines' plain
+Gaussian on the raw action, whose draws the env clips to its bounds.
 """
 
 from __future__ import annotations
@@ -22,32 +27,38 @@ from tensordict.nn import (
     TensorDictModuleBase,
     interaction_type,
 )
-from torchrl.modules import TanhNormal, ValueOperator
+from torchrl.modules import IndependentNormal, TanhNormal, ValueOperator
 from torchrl.modules.distributions.utils import safeatanh_noeps
 
 __all__ = [
-    "TanhNormalSampler",
+    "GaussianSampler",
     "calls_directly",
-    "check_tanh_normal_actor",
+    "check_gaussian_actor",
     "PREIMAGE_KEY",
+    "gaussian_draw_log_prob",
+    "gaussian_log_prob",
+    "gaussian_params",
+    "normal_log_prob",
     "tanh_normal_draw_log_prob",
     "tanh_normal_log_prob",
-    "tanh_normal_params",
 ]
 
 PREIMAGE_KEY = "action_preimage"
-"""Where :class:`TanhNormalSampler` with ``log_prob=False`` writes each draw's pre-tanh value."""
+"""Where :class:`GaussianSampler` with ``log_prob=False`` writes each draw's Gaussian value
+(before the tanh of a tanh-Gaussian; the action itself for a plain Gaussian)."""
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _LOG_2 = math.log(2.0)
 
 
-class TanhNormalSampler(TensorDictModuleBase):
-    r"""Runs a tanh-Gaussian ``ProbabilisticActor`` under ``ExplorationType.RANDOM`` without
-    building a distribution: what a collector needs from an on-policy actor.
+class GaussianSampler(TensorDictModuleBase):
+    r"""Runs a Gaussian ``ProbabilisticActor`` (tanh-squashed or plain) under
+    ``ExplorationType.RANDOM`` without building a distribution: what a collector needs from an
+    on-policy actor.
 
     With :math:`(\mu, \sigma)` from the actor's parameter module and
-    :math:`\epsilon \sim \mathcal{N}(0, I)` from torch's global generator,
+    :math:`\epsilon \sim \mathcal{N}(0, I)` from torch's global generator, a ``TanhNormal``
+    actor draws
 
     .. math::
         u = \mu + \sigma \epsilon, \qquad a = \tanh(u), \qquad
@@ -55,25 +66,30 @@ class TanhNormalSampler(TensorDictModuleBase):
             - 2\big(\log 2 - u_i - \mathrm{softplus}(-2 u_i)\big)\Big]
 
     (the second term is :math:`\log(1 - \tanh^2 u_i)` in its stable form), with ``tanh`` kept
-    inside :math:`\pm(1 - \varepsilon)` as torchrl's safe tanh does. These are the operations,
-    in the same order and with the same draws, of :class:`~torchrl.modules.TanhNormal`'s
-    ``rsample_and_log_prob``: the same generator state gives bit-identical actions and
-    log-probabilities (tests check it). It writes the actor's keys: its parameter module's
-    outputs (``"loc"``, ``"scale"``), the action and the log-probability.
+    inside :math:`\pm(1 - \varepsilon)` as torchrl's safe tanh does; an ``IndependentNormal``
+    actor draws :math:`a = u` with :math:`\log \pi(a \mid s) = \sum_i \log
+    \mathcal{N}(a_i; \mu_i, \sigma_i)`, unbounded (the env clips it, as Baselines' GAIL
+    leaves it to the env). These are the operations, in the same order and with the same draws,
+    of the distributions' ``rsample`` and ``log_prob``: the same generator state gives
+    bit-identical actions and log-probabilities (tests check it). It writes the actor's keys:
+    its parameter module's outputs (``"loc"``, ``"scale"``), the action and the
+    log-probability.
 
     Under any other exploration type (``DETERMINISTIC``, ``MEAN``, ``MODE``; and the actor's
-    own default when none is set) it calls the actor itself. It runs without gradients: PPO
-    computes its own log-probabilities from the stored actions. It holds the actor as a
+    own default when none is set) it calls the actor itself, whose ``safe`` projection (if it
+    has one) then keeps the action inside the spec. It runs without gradients: the policy
+    losses compute their own log-probabilities from the stored actions. It holds the actor as a
     submodule, so its parameters and ``state_dict`` are the actor's (a collector's weight
     updates reach the actor).
 
     Args:
         actor: a ``ProbabilisticActor`` of a parameter module (one ``TensorDictModule`` writing
-            ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` with ``return_log_prob``,
-            as :func:`~hybrid_torchrl.modules.make_gail_policy` builds.
+            ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` or an
+            ``IndependentNormal`` (without ``tanh_loc``), with ``return_log_prob``, as
+            :func:`~hybrid_torchrl.modules.make_gail_policy` builds.
         log_prob: whether each draw's log-probability is written. ``False`` writes the draw's
-            pre-tanh value :math:`u` at :data:`PREIMAGE_KEY` instead, and leaves the scoring to
-            a caller that scores a whole batch at once with :func:`tanh_normal_draw_log_prob`
+            Gaussian value :math:`u` at :data:`PREIMAGE_KEY` instead, and leaves the scoring to
+            a caller that scores a whole batch at once with :func:`gaussian_draw_log_prob`
             (GAIL's trainer, whose collected batch is all drawn by the current weights): the
             same formula on the same values in one vectorised pass, instead of a dozen small
             ops at every step. Only float rounding differs (over a batch torch vectorises
@@ -94,7 +110,7 @@ class TanhNormalSampler(TensorDictModuleBase):
         >>> actor = ProbabilisticActor(
         ...     TensorDictModule(net, ["observation"], ["loc", "scale"]),
         ...     in_keys=["loc", "scale"], distribution_class=TanhNormal, return_log_prob=True)
-        >>> sampler = TanhNormalSampler(actor)
+        >>> sampler = GaussianSampler(actor)
         >>> td = TensorDict({"observation": torch.randn(5, 3)}, batch_size=[5])
         >>> with set_exploration_type(ExplorationType.RANDOM):
         ...     _ = torch.manual_seed(0); fast = sampler(td.clone())
@@ -107,7 +123,7 @@ class TanhNormalSampler(TensorDictModuleBase):
 
     def __init__(self, actor: ProbabilisticTensorDictSequential, *, log_prob: bool = True) -> None:
         super().__init__()
-        check_tanh_normal_actor(actor, "TanhNormalSampler")
+        self.squash = check_gaussian_actor(actor, "GaussianSampler")
         if not isinstance(log_prob, bool):
             raise ValueError(f"log_prob must be True or False, got {log_prob!r}")
         self.log_prob = log_prob
@@ -131,7 +147,7 @@ class TanhNormalSampler(TensorDictModuleBase):
                 # The same keys on every path: a collector allocates its batches from one call
                 # of the policy, made outside its rollout's exploration type.
                 action = tensordict.get(self._action_key).detach()
-                tensordict.set(PREIMAGE_KEY, _safe_atanh(action))
+                tensordict.set(PREIMAGE_KEY, _safe_atanh(action) if self.squash else action)
             return tensordict
         with torch.no_grad():
             params = self.actor.module[0]
@@ -144,14 +160,65 @@ class TanhNormalSampler(TensorDictModuleBase):
             loc, scale = torch.broadcast_tensors(loc, scale)
             eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
             preimage = loc + eps * scale
-            limit = 1.0 - torch.finfo(preimage.dtype).resolution
-            action = preimage.tanh().clamp(-limit, limit)
+            if self.squash:
+                limit = 1.0 - torch.finfo(preimage.dtype).resolution
+                action = preimage.tanh().clamp(-limit, limit)
+            else:
+                action = preimage
             tensordict.set(self._action_key, action)
             if self.log_prob:
-                tensordict.set(self._log_prob_key, tanh_normal_draw_log_prob(preimage, loc, scale))
+                tensordict.set(
+                    self._log_prob_key,
+                    gaussian_draw_log_prob(preimage, loc, scale, squash=self.squash),
+                )
             else:
                 tensordict.set(PREIMAGE_KEY, preimage)
         return tensordict
+
+
+def gaussian_draw_log_prob(
+    preimage: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor, *, squash: bool
+) -> torch.Tensor:
+    """The log-probability of a :class:`GaussianSampler` draw from its Gaussian value
+    ``preimage``: :func:`tanh_normal_draw_log_prob` for a tanh-Gaussian (``squash``), the
+    Gaussian's own log-density (summed over the last dimension) otherwise. ``[*B]``."""
+    if squash:
+        return tanh_normal_draw_log_prob(preimage, loc, scale)
+    return _normal_log_density(preimage, loc, scale)
+
+
+def gaussian_log_prob(
+    loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor, *, squash: bool
+) -> torch.Tensor:
+    """The log-probability of stored actions under a Gaussian actor's ``(loc, scale)``:
+    :func:`tanh_normal_log_prob` for a tanh-Gaussian (``squash``), :func:`normal_log_prob`
+    otherwise. ``[*B]``."""
+    if squash:
+        return tanh_normal_log_prob(loc, scale, action)
+    return normal_log_prob(loc, scale, action)
+
+
+def normal_log_prob(loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    r"""The log-probability of ``action`` under ``IndependentNormal(loc, scale)``, over the last
+    dimension, in plain tensor operations:
+
+    .. math::
+        \log \pi(a) = \sum_i \Big[-\frac{(a_i - \mu_i)^2}{2 \sigma_i^2} - \log \sigma_i
+            - \log \sqrt{2 \pi}\Big]
+
+    ``Normal.log_prob``'s operations in its order after broadcasting ``loc`` and ``scale``, then
+    ``Independent``'s sum: the same values and gradients bit for bit (tests check both).
+
+    Args:
+        loc: the Gaussian's mean, ``[*B, d]``.
+        scale: its standard deviation, broadcastable to ``loc``.
+        action: actions, ``[*B, d]`` (not bounded).
+
+    Returns:
+        ``[*B]`` log-probabilities.
+    """
+    loc, scale = torch.broadcast_tensors(loc, scale)
+    return _normal_log_density(action, loc, scale)
 
 
 def tanh_normal_draw_log_prob(
@@ -180,15 +247,18 @@ def tanh_normal_draw_log_prob(
     return _normal_log_density(preimage, loc, scale) - _tanh_log_jacobian(preimage)
 
 
-def check_tanh_normal_actor(actor: ProbabilisticTensorDictSequential, user: str) -> None:
+def check_gaussian_actor(actor: ProbabilisticTensorDictSequential, user: str) -> bool:
     """Checks that ``actor`` is a ``ProbabilisticActor`` of one parameter ``TensorDictModule``
-    (writing ``loc`` and ``scale``) and a ``TanhNormal`` on ``[-1, 1]`` with ``return_log_prob``,
-    the form whose draws :class:`TanhNormalSampler` and whose log-probabilities
-    :func:`tanh_normal_log_prob` reproduce.
+    (writing ``loc`` and ``scale``) and either a ``TanhNormal`` on ``[-1, 1]`` or an
+    ``IndependentNormal`` without ``tanh_loc``, with ``return_log_prob``: the forms whose draws
+    :class:`GaussianSampler` and whose log-probabilities :func:`gaussian_log_prob` reproduce.
 
     Args:
         actor: the actor to check.
         user: who asks, for the error message.
+
+    Returns:
+        whether the Gaussian is tanh-squashed (``TanhNormal``).
 
     Raises:
         ValueError: the actor is not of that form (another distribution or bounds, extra
@@ -202,13 +272,19 @@ def check_tanh_normal_actor(actor: ProbabilisticTensorDictSequential, user: str)
         )
     params, dist = modules
     problems = []
-    if dist.distribution_class is not TanhNormal:
-        problems.append(f"distribution {getattr(dist.distribution_class, '__name__', '?')}")
+    squash = dist.distribution_class is TanhNormal
     kwargs = dict(dist.distribution_kwargs)
-    for name, bound in (("low", -1.0), ("high", 1.0)):
-        value = kwargs.pop(name, bound)
-        if not bool((torch.as_tensor(value) == bound).all()):
-            problems.append(f"{name}={value}")
+    if squash:
+        for name, bound in (("low", -1.0), ("high", 1.0)):
+            value = kwargs.pop(name, bound)
+            if not bool((torch.as_tensor(value) == bound).all()):
+                problems.append(f"{name}={value}")
+    elif dist.distribution_class is IndependentNormal:
+        if kwargs.pop("tanh_loc", False):
+            problems.append("tanh_loc=True")
+        kwargs.pop("upscale", None)  # read only with tanh_loc
+    else:
+        problems.append(f"distribution {getattr(dist.distribution_class, '__name__', '?')}")
     if kwargs:
         problems.append(f"distribution kwargs {sorted(kwargs)}")
     if not dist.return_log_prob:
@@ -223,9 +299,10 @@ def check_tanh_normal_actor(actor: ProbabilisticTensorDictSequential, user: str)
         problems.append(f"sample keys {dist.dist_sample_keys}")
     if problems:
         raise ValueError(
-            f"{user} draws a TanhNormal on [-1, 1] with its log-probability and "
-            f"nothing else; this actor has {', '.join(map(str, problems))}"
+            f"{user} draws a TanhNormal on [-1, 1] or an IndependentNormal with its "
+            f"log-probability and nothing else; this actor has {', '.join(map(str, problems))}"
         )
+    return squash
 
 
 def tanh_normal_log_prob(
@@ -264,11 +341,11 @@ def tanh_normal_log_prob(
     return (0.0 - jacobian) + _normal_log_density(preimage, loc, scale)
 
 
-def tanh_normal_params(
+def gaussian_params(
     actor: ProbabilisticTensorDictSequential, tensordict: TensorDictBase
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The ``loc`` and ``scale`` a tanh-Gaussian actor (as :func:`check_tanh_normal_actor`
-    accepts) gives for the inputs in ``tensordict``, which it leaves as it is.
+    """The ``loc`` and ``scale`` a Gaussian actor (as :func:`check_gaussian_actor` accepts)
+    gives for the inputs in ``tensordict``, which it leaves as it is.
 
     A plain ``TensorDictModule`` parameter module's network is called on its inputs directly:
     the same call on the same tensors as the module's own forward, without its key plumbing

@@ -27,6 +27,7 @@ from torchrl.envs import (
     set_exploration_type,
 )
 from torchrl.envs.transforms import ActionScaling, ObservationNorm
+from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
 
 import hybrid_torchrl.algorithms.gail as gail_module
@@ -34,7 +35,7 @@ from hybrid_torchrl.algorithms.gail import GAILConfig, load_gail, train_gail
 from hybrid_torchrl.collectors import CollectorConfig
 from hybrid_torchrl.data import ExpertDataset, record_episodes
 from hybrid_torchrl.data.writer import REQUIRED_KEYS
-from hybrid_torchrl.modules import ObservationNormalizer, TanhNormalSampler
+from hybrid_torchrl.modules import GaussianSampler, ObservationNormalizer
 from hybrid_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 
 
@@ -203,6 +204,8 @@ def test_defaults_are_baselines_gail() -> None:
     # gail/adversary.py's tanh layers; mlp_policy.py's normc and fully_connected's Glorot starts
     assert (config.adversary_activation, config.weight_init) == ("tanh", "baselines")
     assert config.policy_update == "ppo"
+    # Baselines' is "normal"; students saved before the field existed are tanh-Gaussians
+    assert config.policy_distribution == "tanh_normal"
     # 5e6 frames in batches of 1024, a discriminator step of one minibatch after every 3
     assert config.discriminator_steps == 5_000_000 // 1024 // 3 == 1627
 
@@ -227,6 +230,10 @@ def test_defaults_are_baselines_gail() -> None:
             r"adversary_activation must be one of \['relu', 'tanh'\], got 'sigmoid'",
         ),
         ({"weight_init": "he"}, r"weight_init must be one of \('baselines', 'pytorch'\), got 'he'"),
+        (
+            {"policy_distribution": "beta"},
+            r"policy_distribution must be one of \('tanh_normal', 'normal'\), got 'beta'",
+        ),
     ],
 )
 def test_config_rejects_bad_values(overrides, message) -> None:
@@ -623,9 +630,9 @@ class _TorchrlLogProbPPOLoss(ClipPPOLoss):
     """ClipPPOLoss as torchrl ships it, with the trainer's constructor signature."""
 
 
-def _per_step_sampler(actor, *, log_prob: bool) -> TanhNormalSampler:
+def _per_step_sampler(actor, *, log_prob: bool) -> GaussianSampler:
     """The trainer's sampler, writing every draw's log-probability as it is made."""
-    return TanhNormalSampler(actor, log_prob=True)
+    return GaussianSampler(actor, log_prob=True)
 
 
 def _the_actor_itself(actor, *, log_prob: bool):
@@ -635,15 +642,16 @@ def _the_actor_itself(actor, *, log_prob: bool):
 
 
 @pytest.mark.parametrize(
-    ("name", "default"),
+    ("name", "default", "distribution"),
     [
-        ("_TanhNormalClipPPOLoss", _TorchrlLogProbPPOLoss),
-        ("TanhNormalSampler", _the_actor_itself),
+        ("_GaussianClipPPOLoss", _TorchrlLogProbPPOLoss, "tanh_normal"),
+        ("GaussianSampler", _the_actor_itself, "tanh_normal"),
+        ("_GaussianClipPPOLoss", _TorchrlLogProbPPOLoss, "normal"),
     ],
-    ids=["torchrl-ppo-loss", "torchrl-actor"],
+    ids=["torchrl-ppo-loss", "torchrl-actor", "torchrl-ppo-loss-normal"],
 )
 def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
-    experts, tmp_path: Path, monkeypatch, name: str, default
+    experts, tmp_path: Path, monkeypatch, name: str, default, distribution: str
 ) -> None:
     # The PPO loss scores the actions without building the TanhNormal, calls the networks
     # without their TensorDictModule plumbing and runs ClipPPOLoss's forward without its unread
@@ -651,10 +659,13 @@ def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
     # actor's network called directly. A seeded run must end with exactly the weights of
     # ClipPPOLoss as torchrl ships it and of the ProbabilisticActor itself. (Both runs score
     # each draw as it is made: the batch scoring train_on does by default rounds otherwise,
-    # test_batches_are_scored_by_the_weights_that_drew_them checks it.)
-    monkeypatch.setattr(gail_module, "TanhNormalSampler", _per_step_sampler)
+    # test_batches_are_scored_by_the_weights_that_drew_them checks it.) A plain Gaussian's
+    # actor clips its own draws to the bounds, where training keeps them raw (Baselines): only
+    # its loss is compared.
+    monkeypatch.setattr(gail_module, "GaussianSampler", _per_step_sampler)
     kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
-    fast = train_gail(make_pendulum, small_config(), tmp_path / "fast", alpha=0.5, **kwargs)
+    config = small_config(policy_distribution=distribution)
+    fast = train_gail(make_pendulum, config, tmp_path / "fast", alpha=0.5, **kwargs)
     made = []
 
     def counted(*args, **kw):
@@ -662,7 +673,7 @@ def test_the_trainers_fast_paths_train_bit_for_bit_as_torchrls_defaults(
         return made[-1]
 
     monkeypatch.setattr(gail_module, name, counted)
-    slow = train_gail(make_pendulum, small_config(), tmp_path / "default", alpha=0.5, **kwargs)
+    slow = train_gail(make_pendulum, config, tmp_path / "default", alpha=0.5, **kwargs)
     # the loss; the collection policy
     assert len(made) == 1
     for key, value in fast.state_dict().items():
@@ -849,13 +860,15 @@ def _ppo_minibatch(env: EnvBase, actor, value) -> TensorDictBase:
     return td
 
 
+@pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
 @pytest.mark.parametrize("clip_value", [None, 0.5], ids=["own-forward", "torchrl-forward"])
-def test_the_ppo_loss_computes_torchrls_losses_bit_for_bit(clip_value) -> None:
+def test_the_ppo_loss_computes_torchrls_losses_bit_for_bit(clip_value, distribution) -> None:
     from hybrid_torchrl.modules import make_gail_policy, make_gail_value
 
     env = make_pendulum(1, 0)
     torch.manual_seed(0)
-    actor, value = make_gail_policy(env, [16]), make_gail_value(env, [16])
+    actor = make_gail_policy(env, [16], distribution=distribution)
+    value = make_gail_value(env, [16])
     kwargs = dict(
         clip_epsilon=0.2,
         critic_coeff=1.0,
@@ -865,7 +878,8 @@ def test_the_ppo_loss_computes_torchrls_losses_bit_for_bit(clip_value) -> None:
         entropy_bonus=False,
         clip_value=clip_value,
     )
-    ours = gail_module._TanhNormalClipPPOLoss(actor, value, **kwargs)
+    ours = gail_module._GaussianClipPPOLoss(actor, value, **kwargs)
+    assert ours.squash == (distribution == "tanh_normal")
     theirs = ClipPPOLoss(actor, value, **kwargs)
     td = _ppo_minibatch(env, actor, value)
 
@@ -882,3 +896,53 @@ def test_the_ppo_loss_computes_torchrls_losses_bit_for_bit(clip_value) -> None:
     assert all(torch.equal(a, b) for a, b in zip(fast_grads, slow_grads, strict=True))
     # torchrl's unread ratio diagnostics: only where torchrl's own forward ran
     assert ("ESS" in fast.keys()) == (clip_value is not None)
+
+
+def test_a_plain_gaussian_policy_trains_on_raw_draws_and_acts_clipped(
+    experts, tmp_path: Path
+) -> None:
+    # Baselines' policy: the draws go to the env (which clips them) and to the discriminator as
+    # they are; the trained policy's deterministic action is its mean, clipped to the bounds.
+    config = small_config(
+        total_frames=512,
+        policy_update="trpo",
+        policy_distribution="normal",
+        vf_minibatch_size=64,
+        init_log_std=0.5,
+        policy_entropy_coef=0.01,  # a plain Gaussian has TRPO's analytic entropy
+    )
+    kwargs = dict(rl_expert=experts["rl_expert"], human=experts["human_proxy"], progress=False)
+    actions: list[torch.Tensor] = []
+
+    def stop_at_third(batch: TensorDictBase, discriminator: TensorDictModule) -> None:
+        actions.append(batch["action"].clone())
+        if len(actions) == 3:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train_gail(make_pendulum, config, tmp_path, alpha=0.5, on_batch=stop_at_third, **kwargs)
+    drawn = torch.cat(actions)
+    assert (drawn.abs() > 1).any(), drawn.abs().max()  # raw draws, std e^0.5
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["policy_distribution"] == "normal"
+    before = (tmp_path / "checkpoint.pt").read_bytes()
+    with pytest.raises(ValueError, match="policy_distribution='normal'"):
+        train_gail(
+            make_pendulum,
+            small_config(total_frames=512, policy_update="trpo", vf_minibatch_size=64),
+            tmp_path,
+            alpha=0.5,
+            **kwargs,
+        )
+    assert (tmp_path / "checkpoint.pt").read_bytes() == before
+    policy = train_gail(make_pendulum, config, tmp_path, alpha=0.5, **kwargs)
+
+    env = make_pendulum(1, 0)
+    loaded = load_gail(env, tmp_path)
+    assert loaded.module[1].distribution_class is IndependentNormal
+    td = env.reset().expand(64).clone().set("observation", 30 * torch.randn(64, 3))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        acted = loaded(td.clone())
+        torch.testing.assert_close(acted["action"], policy(td.clone())["action"])
+    torch.testing.assert_close(acted["action"], acted["loc"].clamp(-1, 1))
+    env.close()

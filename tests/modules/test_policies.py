@@ -8,11 +8,16 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Categorical
 from torchrl.envs import ExplorationType, set_exploration_type
-from torchrl.modules import EGreedyModule, ProbabilisticActor, QValueActor, TanhNormal
+from torchrl.modules import (
+    EGreedyModule,
+    ProbabilisticActor,
+    QValueActor,
+    TanhNormal,
+)
 
 from hybrid_torchrl.modules import (
     STUDENT_ACTIONS,
-    TanhNormalSampler,
+    GaussianSampler,
     deterministic_policy,
     make_gail_policy,
     sampling_policy,
@@ -21,9 +26,13 @@ from hybrid_torchrl.modules import (
 from hybrid_torchrl.modules.sampler import (
     PREIMAGE_KEY,
     calls_directly,
+    check_gaussian_actor,
+    gaussian_draw_log_prob,
+    gaussian_log_prob,
+    gaussian_params,
+    normal_log_prob,
     tanh_normal_draw_log_prob,
     tanh_normal_log_prob,
-    tanh_normal_params,
 )
 from tests.modules.test_builders import continuous_env
 
@@ -127,11 +136,11 @@ def test_probabilistic_actor_deterministic_is_tanh_loc_and_random_samples():
 
 
 @pytest.mark.parametrize("batch", [[], [7]])
-def test_tanh_normal_sampler_draws_what_the_actor_draws(batch):
+def test_gaussian_sampler_draws_what_the_actor_draws(batch):
     env = continuous_env()
     torch.manual_seed(0)
     actor = make_gail_policy(env, [8], init_log_std=1.5)
-    sampler = TanhNormalSampler(actor)
+    sampler = GaussianSampler(actor)
     assert sampler.out_keys == list(actor.out_keys)
     theirs = actor.state_dict()
     ours = sampler.state_dict()
@@ -162,11 +171,11 @@ def test_tanh_normal_sampler_draws_what_the_actor_draws(batch):
     )
 
 
-def test_tanh_normal_sampler_without_log_prob_leaves_the_draws_to_be_scored_later():
+def test_gaussian_sampler_without_log_prob_leaves_the_draws_to_be_scored_later():
     env = continuous_env()
     torch.manual_seed(0)
     actor = make_gail_policy(env, [8], init_log_std=1.5)
-    per_step, later = TanhNormalSampler(actor), TanhNormalSampler(actor, log_prob=False)
+    per_step, later = GaussianSampler(actor), GaussianSampler(actor, log_prob=False)
     assert later.out_keys == ["loc", "scale", "action", PREIMAGE_KEY]
     # large pre-tanh values: some actions saturate, where atanh(action) is no longer u
     td = TensorDict({"observation": 5 * torch.randn(64, 3)}, [64])
@@ -189,13 +198,13 @@ def test_tanh_normal_sampler_without_log_prob_leaves_the_draws_to_be_scored_late
         mode = later(td.clone())
     torch.testing.assert_close(mode[PREIMAGE_KEY].tanh().clamp(-limit, limit), mode["action"])
     with pytest.raises(ValueError, match="log_prob must be True or False, got 1"):
-        TanhNormalSampler(actor, log_prob=1)
+        GaussianSampler(actor, log_prob=1)
 
 
-def test_tanh_normal_sampler_leaves_other_exploration_types_to_the_actor():
+def test_gaussian_sampler_leaves_other_exploration_types_to_the_actor():
     env = continuous_env()
     actor = make_gail_policy(env, [8])
-    sampler = TanhNormalSampler(actor)
+    sampler = GaussianSampler(actor)
     td = TensorDict({"observation": torch.randn(4, 3)}, [4])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         out = sampler(td.clone())
@@ -204,19 +213,19 @@ def test_tanh_normal_sampler_leaves_other_exploration_types_to_the_actor():
     torch.testing.assert_close(sampler(td.clone())["action"], actor(td.clone())["action"])
 
 
-def test_tanh_normal_sampler_refuses_other_actors():
+def test_gaussian_sampler_refuses_other_actors():
     env = continuous_env()
     actor = make_gail_policy(env, [8])
     actor.module[-1].distribution_kwargs = {"low": -2.0, "high": 1.0}
     with pytest.raises(ValueError, match="low=-2.0"):
-        TanhNormalSampler(actor)
+        GaussianSampler(actor)
     normal = ProbabilisticActor(
         actor.module[0], in_keys=["loc", "scale"], distribution_class=TanhNormal
     )
     with pytest.raises(ValueError, match="return_log_prob=False"):
-        TanhNormalSampler(normal)
+        GaussianSampler(normal)
     with pytest.raises(ValueError, match="one parameter TensorDictModule"):
-        TanhNormalSampler(TensorDictSequential(actor.module[0]))
+        GaussianSampler(TensorDictSequential(actor.module[0]))
 
 
 @pytest.mark.parametrize("batch", [[], [7]])
@@ -248,14 +257,14 @@ def test_tanh_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch
     assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
 
 
-def test_tanh_normal_params_are_the_parameter_modules_outputs_bit_for_bit():
+def test_gaussian_params_are_the_parameter_modules_outputs_bit_for_bit():
     env = continuous_env()
     torch.manual_seed(0)
     actor = make_gail_policy(env, [8], init_log_std=0.5)
     params = actor.module[0]
     assert calls_directly(params, 2)
     td = TensorDict({"observation": torch.randn(7, 3)}, [7])
-    loc, scale = tanh_normal_params(actor, td)
+    loc, scale = gaussian_params(actor, td)
     assert "loc" not in td.keys()  # the input is left as it is
     slow = params(td.clone())
     assert torch.equal(loc, slow["loc"]) and torch.equal(scale, slow["scale"])
@@ -276,9 +285,101 @@ def test_a_parameter_module_with_a_hook_is_called_as_it_is():
     assert not calls_directly(params, 2)
     assert not calls_directly(params, 1)  # two outputs, not one
     td = TensorDict({"observation": torch.randn(4, 3)}, [4])
-    loc, _ = tanh_normal_params(actor, td)
+    loc, _ = gaussian_params(actor, td)
     assert seen == [1]
     torch.testing.assert_close(loc, td["loc"])
     with set_exploration_type(ExplorationType.RANDOM):
-        TanhNormalSampler(actor)(td.clone())
+        GaussianSampler(actor)(td.clone())
     assert seen == [1, 1]
+
+
+# -- Baselines' plain Gaussian ----------------------------------------------------------------
+
+
+def test_a_plain_gaussian_policy_acts_by_its_mean_clipped_and_samples_clipped():
+    env = continuous_env()
+    torch.manual_seed(0)
+    policy = make_gail_policy(env, [8], init_log_std=0.0, distribution="normal")
+    assert not check_gaussian_actor(policy, "test")
+    # large inputs: some means fall outside the bounds, which the actor's projection clips
+    td = TensorDict({"observation": 50 * torch.randn(500, 3)}, [500])
+    out = deterministic_policy(policy)(td.clone())
+    assert (out["loc"].abs() > 1).any()
+    torch.testing.assert_close(out["action"], out["loc"].clamp(-1, 1))
+    sampled = sampling_policy(policy)(td.clone())["action"]
+    assert sampled.abs().max() <= 1 and (sampled.abs() == 1).any()
+    with pytest.raises(ValueError, match="distribution must be one of .* got 'beta'"):
+        make_gail_policy(env, [8], distribution="beta")
+
+
+@pytest.mark.parametrize("batch", [[], [7]])
+def test_gaussian_sampler_draws_a_plain_gaussians_raw_actions(batch):
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=0.5, distribution="normal")
+    sampler = GaussianSampler(actor)
+    assert not sampler.squash
+    td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
+    with set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(3)
+        slow = actor(td.clone())  # its draw clipped by the projection, its log-prob the raw one's
+        state = torch.get_rng_state()
+        torch.manual_seed(3)
+        fast = sampler(td.clone())
+        assert torch.equal(torch.get_rng_state(), state)
+        torch.manual_seed(3)
+        later = GaussianSampler(actor, log_prob=False)(td.clone())
+    for key in ("loc", "scale", "action_log_prob"):
+        assert torch.equal(fast[key], slow[key]), key
+    assert torch.equal(fast["action"].clamp(-1, 1), slow["action"])
+    if batch:
+        assert (fast["action"].abs() > 1).any()  # raw: the env clips, as in Baselines
+    by_hand = torch.distributions.Normal(fast["loc"], fast["scale"]).log_prob(fast["action"])
+    torch.testing.assert_close(fast["action_log_prob"], by_hand.sum(-1))
+    # scored later: the draw itself is the Gaussian value
+    assert torch.equal(later[PREIMAGE_KEY], fast["action"])
+    scored = gaussian_draw_log_prob(later[PREIMAGE_KEY], later["loc"], later["scale"], squash=False)
+    torch.testing.assert_close(scored, fast["action_log_prob"])
+
+
+@pytest.mark.parametrize("batch", [[], [7]])
+def test_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch):
+    env = continuous_env()
+    torch.manual_seed(0)
+    actor = make_gail_policy(env, [8], init_log_std=0.5, distribution="normal")
+    td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
+    action = 3 * torch.randn(*batch, 2)  # raw draws, outside the bounds too
+
+    def scored(fast: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        actor.zero_grad()
+        data = td.clone()
+        if fast:
+            params = actor.module[0](data)
+            log_prob = gaussian_log_prob(params["loc"], params["scale"], action, squash=False)
+        else:
+            log_prob = actor.get_dist(data).log_prob(action)
+        (log_prob * torch.linspace(-1, 2, log_prob.numel()).view(log_prob.shape)).sum().backward()
+        return log_prob.detach(), [p.grad.clone() for p in actor.parameters()]
+
+    slow, slow_grads = scored(False)
+    fast, fast_grads = scored(True)
+    assert fast.shape == slow.shape == torch.Size(batch)
+    assert torch.equal(fast, slow)
+    assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
+    assert torch.equal(
+        normal_log_prob(td["observation"][..., :2], torch.tensor([0.5, 2.0]), action),
+        torch.distributions.Normal(td["observation"][..., :2], torch.tensor([0.5, 2.0]))
+        .log_prob(action)
+        .sum(-1),
+    )
+
+
+def test_gaussian_sampler_refuses_a_normal_with_a_tanh_loc():
+    env = continuous_env()
+    actor = make_gail_policy(env, [8], distribution="normal")
+    actor.module[-1].distribution_kwargs = {"tanh_loc": True}
+    with pytest.raises(ValueError, match="tanh_loc=True"):
+        GaussianSampler(actor)
+    actor.module[-1].distribution_kwargs = {"event_dim": 2}
+    with pytest.raises(ValueError, match=r"distribution kwargs \['event_dim'\]"):
+        GaussianSampler(actor)

@@ -78,6 +78,9 @@ gail:                   # Table IV is empty in our copy of the paper: OpenAI Bas
   # Baselines' starting weights: normc policy and value (the action mean's layer at 0.01),
   # Glorot-uniform discriminator, zero biases
   weight_init: baselines
+  # Baselines' policy: a plain Gaussian on the raw action, clipped by the env (tanh_normal:
+  # a tanh-squashed Gaussian inside the bounds)
+  policy_distribution: normal
   policy_update: trpo   # the paper's policy step (Algorithm 3, step 6); ppo: torchrl's ClipPPOLoss
   # PPO (Baselines' ppo1 MuJoCo values)
   ppo_epochs: 10

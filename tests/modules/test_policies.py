@@ -228,23 +228,28 @@ def test_gaussian_sampler_refuses_other_actors():
         GaussianSampler(TensorDictSequential(actor.module[0]))
 
 
+@pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
 @pytest.mark.parametrize("batch", [[], [7]])
-def test_tanh_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch):
+def test_gaussian_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch, distribution):
     env = continuous_env()
     torch.manual_seed(0)
-    actor = make_gail_policy(env, [8], init_log_std=0.5)
+    actor = make_gail_policy(env, [8], init_log_std=0.5, distribution=distribution)
+    squash = distribution == "tanh_normal"
     td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
-    with set_exploration_type(ExplorationType.RANDOM):
-        action = actor(td.clone())["action"].detach()
-    # an action at the bound, where the safe inverse tanh's clamp matters
-    action[..., 0] = 1.0
+    if squash:
+        with set_exploration_type(ExplorationType.RANDOM):
+            action = actor(td.clone())["action"].detach()
+        # an action at the bound, where the safe inverse tanh's clamp matters
+        action[..., 0] = 1.0
+    else:
+        action = 3 * torch.randn(*batch, 2)  # raw draws, outside the bounds too
 
     def scored(fast: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
         actor.zero_grad()
         data = td.clone()
         if fast:
             params = actor.module[0](data)
-            log_prob = tanh_normal_log_prob(params["loc"], params["scale"], action)
+            log_prob = gaussian_log_prob(params["loc"], params["scale"], action, squash=squash)
         else:
             log_prob = actor.get_dist(data).log_prob(action)
         (log_prob * torch.linspace(-1, 2, log_prob.numel()).view(log_prob.shape)).sum().backward()
@@ -255,6 +260,13 @@ def test_tanh_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch
     assert fast.shape == slow.shape == torch.Size(batch)
     assert torch.equal(fast, slow)
     assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
+    # the named functions are the dispatched ones
+    loc, scale = td["observation"][..., :2], torch.tensor([0.5, 2.0])
+    named = tanh_normal_log_prob if squash else normal_log_prob
+    assert torch.equal(
+        named(loc, scale, action.clamp(-1, 1) if squash else action),
+        gaussian_log_prob(loc, scale, action.clamp(-1, 1) if squash else action, squash=squash),
+    )
 
 
 def test_gaussian_params_are_the_parameter_modules_outputs_bit_for_bit():
@@ -340,38 +352,6 @@ def test_gaussian_sampler_draws_a_plain_gaussians_raw_actions(batch):
     assert torch.equal(later[PREIMAGE_KEY], fast["action"])
     scored = gaussian_draw_log_prob(later[PREIMAGE_KEY], later["loc"], later["scale"], squash=False)
     torch.testing.assert_close(scored, fast["action_log_prob"])
-
-
-@pytest.mark.parametrize("batch", [[], [7]])
-def test_normal_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch):
-    env = continuous_env()
-    torch.manual_seed(0)
-    actor = make_gail_policy(env, [8], init_log_std=0.5, distribution="normal")
-    td = TensorDict({"observation": 5 * torch.randn(*batch, 3)}, batch)
-    action = 3 * torch.randn(*batch, 2)  # raw draws, outside the bounds too
-
-    def scored(fast: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        actor.zero_grad()
-        data = td.clone()
-        if fast:
-            params = actor.module[0](data)
-            log_prob = gaussian_log_prob(params["loc"], params["scale"], action, squash=False)
-        else:
-            log_prob = actor.get_dist(data).log_prob(action)
-        (log_prob * torch.linspace(-1, 2, log_prob.numel()).view(log_prob.shape)).sum().backward()
-        return log_prob.detach(), [p.grad.clone() for p in actor.parameters()]
-
-    slow, slow_grads = scored(False)
-    fast, fast_grads = scored(True)
-    assert fast.shape == slow.shape == torch.Size(batch)
-    assert torch.equal(fast, slow)
-    assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
-    assert torch.equal(
-        normal_log_prob(td["observation"][..., :2], torch.tensor([0.5, 2.0]), action),
-        torch.distributions.Normal(td["observation"][..., :2], torch.tensor([0.5, 2.0]))
-        .log_prob(action)
-        .sum(-1),
-    )
 
 
 def test_gaussian_sampler_refuses_a_normal_with_a_tanh_loc():

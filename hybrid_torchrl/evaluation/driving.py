@@ -33,6 +33,7 @@ from hybrid_torchrl.evaluation.metrics import (
     gaussian_log_likelihood,
 )
 from hybrid_torchrl.evaluation.run_judge import RunJudge
+from hybrid_torchrl.modules.sampler import check_gaussian_actor
 
 __all__ = [
     "COLUMNS",
@@ -152,9 +153,13 @@ def human_likeness(
     Args:
         human_test: held-out human(-proxy) transitions (``"observation"``, ``"action"``).
         actor: a deterministic policy writing ``"action"`` (DDPG): MSE only.
-        gaussian: a tanh-Gaussian policy writing ``"loc"`` and ``"scale"`` (GAIL, hybrid): MSE of
-            its median action ``tanh(loc)`` and the log-likelihood of ``atanh`` of the human's
-            (clamped) actions under ``Normal(loc, scale)``.
+        gaussian: a Gaussian policy (GAIL, hybrid; as
+            :func:`~hybrid_torchrl.modules.sampler.check_gaussian_actor` accepts) writing
+            ``"loc"`` and ``"scale"``: MSE of its deterministic action (``tanh(loc)`` for a
+            tanh-Gaussian, ``loc`` clipped to the bounds for a plain one) and the log-likelihood
+            of the human's actions under ``Normal(loc, scale)``, of their ``atanh`` (clamped)
+            for a tanh-Gaussian, which is where its Gaussian lives. The two forms' likelihoods
+            are in different spaces: compare them between agents of one form.
 
     Returns:
         ``{"action_mse": ..., "action_loglik": ...}``; ``None`` where not defined.
@@ -167,12 +172,13 @@ def human_likeness(
         if actor is not None:
             predicted = actor(inputs).get("action").double()
             return {"action_mse": action_mse(predicted, human_actions), "action_loglik": None}
+        squash = check_gaussian_actor(gaussian, "human_likeness")
         out = gaussian(inputs)
     loc, scale = out.get("loc").double(), out.get("scale").double()
-    pre_tanh = torch.atanh(human_actions.clamp(-_CLAMP, _CLAMP))
+    target = torch.atanh(human_actions.clamp(-_CLAMP, _CLAMP)) if squash else human_actions
     return {
-        "action_mse": action_mse(torch.tanh(loc), human_actions),
-        "action_loglik": gaussian_log_likelihood(loc, scale, pre_tanh),
+        "action_mse": action_mse(out.get("action").double(), human_actions),
+        "action_loglik": gaussian_log_likelihood(loc, scale, target),
     }
 
 
@@ -194,7 +200,7 @@ def driving_row(
         human: the human(-proxy) recordings, the reference of the distribution distances.
         human_test: held-out human(-proxy) transitions for the action comparisons.
         actor: the agent as a deterministic policy (DDPG).
-        gaussian: the agent as a tanh-Gaussian policy (GAIL, hybrid).
+        gaussian: the agent as a Gaussian policy (GAIL, hybrid).
         judge: the run's secondary judge; ``None`` leaves ``judge_human_pct`` empty.
     """
     stats = episode_stats(episodes)

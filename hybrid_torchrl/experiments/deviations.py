@@ -497,7 +497,8 @@ def _torcs() -> tuple[PaperSetting, ...]:
             NOT_STATED,
             source="OpenAI Baselines' GAIL, which the authors ran, evaluates its policy "
             "deterministically (gail/run_mujoco.py: stochastic_policy=False): greedy is the "
-            "policy's median action tanh(loc); sample: an action drawn from it",
+            "policy's mean, clipped to the bounds (tanh(loc), its median, for a tanh-Gaussian); "
+            "sample: an action drawn from it",
             source_value="greedy",
         ),
         *_likeness(),

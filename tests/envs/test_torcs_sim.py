@@ -346,6 +346,38 @@ def test_a_simulation_that_sends_nan_ends_the_episode_as_a_fault(installation, m
         raising.close()
 
 
+def test_a_race_that_starts_blown_up_is_started_again(installation, monkeypatch, caplog):
+    env = TorcsEnv(max_episode_seconds=5.0)
+    try:
+        env.reset()
+        old = env.process.pid
+        receive, calls = env._await, []
+
+        def first_blown_up(accept, timeout):  # the next race's first observation holds NaN
+            obs = receive(accept, timeout)
+            calls.append(obs.tick)
+            if len(calls) > 1:
+                return obs
+            values = obs.values.copy()
+            values[FIELD_SLICES["speedX"]] = np.nan
+            return Observation(obs.episode, obs.tick, obs.flags, values)
+
+        monkeypatch.setattr(env, "_await", first_blown_up)
+        with caplog.at_level("WARNING"):
+            obs, info = env.reset()
+        assert len(calls) == 2 and np.isfinite(obs).all() and info["distance_raced"] == 0.0
+        assert env.process.pid != old
+        assert "non-finite values" in caplog.text and "starting it again" in caplog.text
+        _, _, _, _, info = env.step(np.array([0.0, 1.0]))
+        assert info["bridge_error"] == 0.0
+
+        _blow_up(env, monkeypatch)  # every race blown up: three tries, then a clear error
+        with pytest.raises(TorcsBridgeError, match="could not start an episode 3 times"):
+            env.reset()
+    finally:
+        env.close()
+
+
 def test_hung_torcs_times_out_and_raise_mode(installation):
     env = TorcsEnv(max_episode_seconds=5.0, step_timeout=1.0, on_bridge_error="raise")
     try:

@@ -7,6 +7,9 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal
 
 from hybrid_torchrl.data import ExpertDataset
 from hybrid_torchrl.envs.torcs import ENV_ID, FEATURE_SLICES, OBSERVATION_DIM
@@ -93,15 +96,29 @@ def test_human_likeness_against_a_direct_formula():
     expected = (torch.tanh(obs[:, :2]) - human["action"]).pow(2).mean().item()
     assert out["action_mse"] == pytest.approx(expected) and out["action_loglik"] is None
 
-    def gaussian(td):
-        td["loc"] = td["observation"][:, :2]
-        td["scale"] = torch.full((50, 2), 0.5)
-        return td
+    # Both of GAIL's policy forms, their means partly beyond the bounds
+    def params(observation):
+        return 3 * observation[:, :2], torch.full((observation.shape[0], 2), 0.5)
 
-    out = human_likeness(human, gaussian=gaussian)
-    pre = torch.atanh(human["action"].clamp(-0.999, 0.999))
-    log_prob = -((pre - obs[:, :2]) ** 2) / (2 * 0.25) - math.log(0.5) - 0.5 * math.log(2 * math.pi)
-    assert out["action_mse"] == pytest.approx(expected)
-    assert out["action_loglik"] == pytest.approx(log_prob.sum(-1).mean().item(), rel=1e-6)
+    loc = 3 * obs[:, :2]
+    for distribution, deterministic, target in (
+        (TanhNormal, torch.tanh(loc), torch.atanh(human["action"].clamp(-0.999, 0.999))),
+        (IndependentNormal, loc.clamp(-1, 1), human["action"]),
+    ):
+        kwargs = {"low": -1.0, "high": 1.0} if distribution is TanhNormal else {}
+        gaussian = ProbabilisticActor(
+            TensorDictModule(params, ["observation"], ["loc", "scale"]),
+            in_keys=["loc", "scale"],
+            spec=Bounded(-1.0, 1.0, (2,)),
+            distribution_class=distribution,
+            distribution_kwargs=kwargs,
+            return_log_prob=True,
+            safe=distribution is IndependentNormal,
+        )
+        out = human_likeness(human, gaussian=gaussian)
+        log_prob = -((target - loc) ** 2) / (2 * 0.25) - math.log(0.5) - 0.5 * math.log(2 * math.pi)
+        mse = (deterministic - human["action"]).pow(2).mean().item()
+        assert out["action_mse"] == pytest.approx(mse, rel=1e-6), distribution
+        assert out["action_loglik"] == pytest.approx(log_prob.sum(-1).mean().item(), rel=1e-6)
     with pytest.raises(ValueError, match="exactly one"):
         human_likeness(human)

@@ -187,6 +187,11 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
     assert "human-proxy data (`human_proxy`), not human play" in report
     assert "## Driving" in report and "## Human-likeness: a two-sample test per agent" in report
     assert "## Controls" in report and "## Secondary judge" in report
+    # The students are Baselines' plain Gaussians (base.yaml): they drive their clipped means.
+    assert "take their Gaussian's mean, clipped to the action's bounds" in report
+    assert "of the human's actions as they are" in report
+    for agent in ("gail", "hybrid"):
+        assert ExpertDataset.open(run / "rollouts" / agent).td["action"].abs().max() <= 1.0
     for chart in ("distance.png", "speed.png", "training_curves.png"):
         assert (run / chart).stat().st_size > 1000
     layout = RunLayout(run, teacher="ddpg", students=("gail", "hybrid"))

@@ -318,6 +318,9 @@ class TorcsEnv(gym.Env):
                     lambda o, old=old: bool(o.flags & FLAG_FIRST) and o.episode != old, timeout
                 )
                 self._races_done += 1
+                # A race can start from a blown-up state as well as reach one; its NaN features
+                # would reach the agent's networks and come back as NaN actions.
+                _check_finite(obs)
                 break
             except TorcsBridgeError as error:
                 errors.append(str(error))

@@ -72,7 +72,7 @@ class DrivingReport:
         human_test: TensorDictBase,
         judge: RunJudge | None,
     ) -> dict[str, Any]:
-        # The teacher is a deterministic actor; the students are tanh-Gaussian policies, whose
+        # The teacher is a deterministic actor; the students are Gaussian policies, whose
         # likelihood of the human's actions is measured too.
         is_teacher = agent == run.layout.teacher
         return driving_row(
@@ -97,7 +97,7 @@ class DrivingReport:
             f"{evaluation.episodes} evaluation episodes per agent of at most "
             f"{evaluation.max_episode_seconds:g} s simulated on `{env.track}` with "
             f"{env.obstacles} parked car(s); GAIL and the hybrid "
-            + ("sample their actions" if sampling else "take tanh(loc)")
+            + ("sample their actions" if sampling else _deterministic_action(config))
             + ", DDPG drives its deterministic actor (TORCS has no randomness of its own, so its "
             "episodes can repeat exactly); the parked cars stand elsewhere in each episode, drawn "
             "from the evaluation seed, the same places for every agent and none of them a "
@@ -112,9 +112,14 @@ class DrivingReport:
             "",
             f"- action MSE and log-likelihood on {len(human_test)} held-out `{human_label}` "
             f"transitions ({config.data.human_test_fraction:g} of the recording, never trained "
-            "on); GAIL and the hybrid: MSE of their median action tanh(loc), log-likelihood (nats "
-            "per step, higher is closer) of atanh of the human's actions clamped to ±0.999 under "
-            "Normal(loc, scale); DDPG is deterministic, so it has no log-likelihood",
+            "on); GAIL and the hybrid: MSE of their deterministic action, log-likelihood (nats "
+            "per step, higher is closer) under Normal(loc, scale) of the human's actions "
+            + (
+                "as they are (their plain Gaussian's space)"
+                if config.gail.policy_distribution == "normal"
+                else "' atanh, clamped to ±0.999 (their tanh-Gaussian's pre-tanh space)"
+            )
+            + "; DDPG is deterministic, so it has no log-likelihood",
             f"- speed and steering W1: Wasserstein distances between each agent's per-step speed "
             f"and steering in its evaluation episodes and those of `data/{human_label}` (the "
             f"`{human_label}` row measures its own rollouts against its recording)",
@@ -220,3 +225,10 @@ class DrivingReport:
             )
         )
         return [name for name in names if name is not None]
+
+
+def _deterministic_action(config: Any) -> str:
+    """What the students' deterministic action is, in the report's words."""
+    if config.gail.policy_distribution == "normal":
+        return "take their Gaussian's mean, clipped to the action's bounds"
+    return "take tanh(loc)"

@@ -102,8 +102,9 @@ evaluation:
   episodes: 20
   num_envs: 1
   max_episode_seconds: 120.0  # a lap of g-track-1 (2,057 m) fits
-  # GAIL and the hybrid drive their policy's median action tanh(loc), as Baselines' GAIL
-  # evaluates (run_mujoco.py, stochastic_policy=False); sample: an action drawn from it
+  # GAIL and the hybrid drive their policy's deterministic action (the mean clipped to the
+  # bounds; tanh(loc) for a tanh-Gaussian), as Baselines' GAIL evaluates (run_mujoco.py,
+  # stochastic_policy=False); sample: an action drawn from it
   student_actions: greedy
 judge:
   window: 50            # 1 s at one tick per step

@@ -526,6 +526,7 @@ class _GAILLoop(TrainingLoop):
             distribution=config.policy_distribution,
         )
         self.policy = policy.to(device)
+        self.squash = check_gaussian_actor(self.policy, "the GAIL trainer")
         value = make_gail_value(
             env,
             config.policy_hidden,
@@ -680,9 +681,8 @@ class _GAILLoop(TrainingLoop):
                 with torch.no_grad():
                     params(batch)
             loc, scale = (batch.get(key) for key in params.out_keys)
-            squash = self.config.policy_distribution == "tanh_normal"
             batch.set(
-                dist.log_prob_key, gaussian_draw_log_prob(preimage, loc, scale, squash=squash)
+                dist.log_prob_key, gaussian_draw_log_prob(preimage, loc, scale, squash=self.squash)
             )
         # Not the collector's postproc: torchrl applies that to the collector's reused buffer,
         # where the first batch's ("next", "env_reward") would survive and DiscriminatorReward,

@@ -384,9 +384,10 @@ def test_hung_torcs_times_out_and_raise_mode(installation):
         env.reset()
         env.step(np.array([0.0, 1.0]))
         hung = env.process.pid
+        assert env.process.cpu_seconds() > 0  # what tells a hung TORCS from a slow one
         os.kill(hung, signal.SIGSTOP)  # alive but silent
         start = time.monotonic()
-        with pytest.raises(TorcsBridgeError, match="sent nothing wanted for 1.0 s"):
+        with pytest.raises(TorcsBridgeError, match="the last 1.0 s of them nearly idle"):
             env.step(np.array([0.0, 1.0]))
         assert 0.9 < time.monotonic() - start < 3.0
         with pytest.raises(ProcessLookupError):

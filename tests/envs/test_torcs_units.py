@@ -36,6 +36,7 @@ from hybrid_torchrl.envs.torcs.env import (  # noqa: E402
     paper_features,
 )
 from hybrid_torchrl.envs.torcs.paths import ROBOT_SOURCE_DIR, TorcsInstallation  # noqa: E402
+from hybrid_torchrl.envs.torcs.process import HangWatch  # noqa: E402
 from hybrid_torchrl.envs.torcs.race import (  # noqa: E402
     MIN_OBSTACLE_GAP_SHARE,
     RaceSpec,
@@ -474,3 +475,67 @@ def test_obstacle_collision_rule():
     assert not is_obstacle_contact(1.0, edge)
     edge[5] = OBSTACLE_CONTACT_DISTANCE - 0.01
     assert is_obstacle_contact(1.0, edge)
+
+
+# ---- when a silent TORCS counts as hung ----------------------------------------------------------
+
+
+class _FakeTorcs:
+    """A clock and a TORCS CPU counter: ``run(seconds, share)`` lets wall time pass while TORCS
+    gets ``share`` of a core."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = 100.0, 7.0
+
+    def run(self, seconds: float, share: float) -> None:
+        self.wall += seconds
+        self.cpu += seconds * share
+
+    def watch(self, limit: float, *, readable: bool = True) -> HangWatch:
+        return HangWatch(
+            limit, (lambda: self.cpu) if readable else (lambda: None), now=lambda: self.wall
+        )
+
+
+def _wait(torcs: _FakeTorcs, watch: HangWatch, seconds: float, share: float) -> str | None:
+    """Polls the watch every 0.25 s for ``seconds``; its first verdict, or None."""
+    for _ in range(round(seconds / 0.25)):
+        torcs.run(0.25, share)
+        verdict = watch.verdict()
+        if verdict is not None:
+            return verdict
+    return None
+
+
+@pytest.mark.parametrize("share", [1.0, 1 / 3, 0.1])
+def test_a_slow_step_is_waited_for_however_busy_the_machine(share):
+    # 4 s of TORCS's CPU: 4 s alone, 12 s on a machine shared three ways, 40 s at a tenth.
+    torcs = _FakeTorcs()
+    watch = torcs.watch(10.0)
+    assert _wait(torcs, watch, 4.0 / share - 0.25, share) is None
+
+
+def test_torcs_computing_without_end_is_hung_after_limit_cpu_seconds():
+    torcs = _FakeTorcs()
+    watch = torcs.watch(10.0)
+    assert _wait(torcs, watch, 39.5, 0.25) is None  # 9.9 s of CPU
+    verdict = _wait(torcs, watch, 1.0, 0.25)
+    assert verdict is not None and "used 10.0 s of CPU" in verdict
+
+
+@pytest.mark.parametrize("share", [0.0, 0.001])  # stopped; the robot's once-a-second wake-ups
+def test_idle_torcs_is_hung_after_limit_wall_seconds(share):
+    torcs = _FakeTorcs()
+    watch = torcs.watch(10.0)
+    assert _wait(torcs, watch, 2.0, 1.0) is None  # it worked for 2 s, then stopped
+    assert _wait(torcs, watch, 9.75, share) is None
+    verdict = _wait(torcs, watch, 0.5, share)
+    assert verdict is not None and "the last 10.0 s of them nearly idle" in verdict
+    assert "sent nothing wanted for 12.0 s" in verdict
+
+
+def test_unreadable_cpu_time_falls_back_to_the_wall_clock():
+    torcs = _FakeTorcs()
+    watch = torcs.watch(10.0, readable=False)
+    assert _wait(torcs, watch, 9.75, 1.0) is None
+    assert _wait(torcs, watch, 0.25, 1.0) == "sent nothing wanted for 10.0 s"

@@ -260,13 +260,17 @@ def test_gaussian_log_prob_is_the_actors_bit_for_bit_with_its_gradients(batch, d
     assert fast.shape == slow.shape == torch.Size(batch)
     assert torch.equal(fast, slow)
     assert all(torch.equal(f, s) for f, s in zip(fast_grads, slow_grads, strict=True))
-    # the named functions are the dispatched ones
+    # the dispatch picks the named function of this form, not the other form's
     loc, scale = td["observation"][..., :2], torch.tensor([0.5, 2.0])
-    named = tanh_normal_log_prob if squash else normal_log_prob
-    assert torch.equal(
-        named(loc, scale, action.clamp(-1, 1) if squash else action),
-        gaussian_log_prob(loc, scale, action.clamp(-1, 1) if squash else action, squash=squash),
+    inside = action.clamp(-0.9, 0.9)
+    named, other = (
+        (tanh_normal_log_prob, normal_log_prob)
+        if squash
+        else (normal_log_prob, tanh_normal_log_prob)
     )
+    dispatched = gaussian_log_prob(loc, scale, inside, squash=squash)
+    assert torch.equal(named(loc, scale, inside), dispatched)
+    assert not torch.allclose(other(loc, scale, inside), dispatched)
 
 
 def test_gaussian_params_are_the_parameter_modules_outputs_bit_for_bit():

@@ -5,7 +5,9 @@ as fast as the machine allows, and talks to it through the ``hybridscr`` robot's
 lock-step protocol over UDP on ports of its own, so several envs run side by side. A reset ends
 the current race and the race engine starts the next one in the same process (tens of
 milliseconds); a TORCS that dies, stops answering or sends non-finite values (its physics can
-blow up) is killed and started anew.
+blow up) is killed and started anew. "Stops answering" is judged by TORCS's CPU time, not the
+wall clock (:class:`~hybrid_torchrl.envs.torcs.process.HangWatch`), so a step that TORCS takes
+seconds to compute ends the same way on a loaded machine as on an idle one.
 
 Observation: the paper's 65 features (from the authors' released code), float32::
 
@@ -47,7 +49,12 @@ import numpy as np
 
 from hybrid_torchrl.envs.registration import TORCS_ENV_ID
 from hybrid_torchrl.envs.torcs.paths import require_torcs
-from hybrid_torchrl.envs.torcs.process import BridgeLink, TorcsBridgeError, TorcsProcess
+from hybrid_torchrl.envs.torcs.process import (
+    BridgeLink,
+    HangWatch,
+    TorcsBridgeError,
+    TorcsProcess,
+)
 from hybrid_torchrl.envs.torcs.protocol import (
     CMD_DRIVE,
     CMD_QUIT,
@@ -172,8 +179,10 @@ class TorcsEnv(gym.Env):
         stuck_distance: metres of progress required within ``stuck_seconds``.
         rangefinder_angles: the 19 track rangefinder angles in degrees (positive = right).
         races_per_process: resets served by one TORCS process before it is started anew.
-        step_timeout: seconds without an answer from TORCS before it counts as hung.
-        start_timeout: seconds for a new TORCS process to send its first observation.
+        step_timeout: how long TORCS may take to answer before it counts as hung: seconds of
+            its CPU time, or of wall time in which it sat nearly idle (:class:`HangWatch`), so
+            that a busy machine does not change which step a slow TORCS is given up at.
+        start_timeout: the same for a new TORCS process's first observation.
         on_bridge_error: ``"truncate"``: a dead or hung TORCS, or one whose simulation sent
             non-finite values, ends the episode as truncated with ``info["bridge_error"] == 1``
             (the observation is the last finite one) and the next reset starts a new TORCS;
@@ -489,29 +498,29 @@ class TorcsEnv(gym.Env):
         process = self._process
         assert process is not None
         link = self._link
-        deadline = _now() + timeout
+        watch = HangWatch(timeout, process.cpu_seconds, now=_now)
         while True:
-            left = deadline - _now()
-            if left <= 0:
-                raise TorcsBridgeError(
-                    f"TORCS (pid {process.pid}) sent nothing wanted for {timeout:.1f} s; its log "
-                    f"{process.log_path} ends with:\n{process.log_tail()}"
-                )
-            obs = link.receive(min(left, self.resend_interval))
-            if obs is None:
-                if not process.alive():
-                    raise TorcsBridgeError(
-                        f"TORCS (pid {process.pid}) exited with code {process.returncode}; "
-                        "its log ends "
-                        f"with:\n{process.log_tail()}"
-                    )
-                if self._last is not None:
-                    link.ask_resend(self._last.episode, self._last.tick)
-                continue
-            if accept(obs):
+            # Receive before judging: an answer already waiting is taken however long this
+            # process itself was held up.
+            obs = link.receive(self.resend_interval)
+            if obs is not None and accept(obs):
                 return obs
+            if obs is None and not process.alive():
+                raise TorcsBridgeError(
+                    f"TORCS (pid {process.pid}) exited with code {process.returncode}; its log "
+                    f"ends with:\n{process.log_tail()}"
+                )
+            hung = watch.verdict()
+            if hung is not None:
+                raise TorcsBridgeError(
+                    f"TORCS (pid {process.pid}) {hung}; its log {process.log_path} ends "
+                    f"with:\n{process.log_tail()}"
+                )
             last = self._last
-            if last is not None and obs.episode == last.episode and obs.tick == last.tick:
+            if obs is None:
+                if last is not None:
+                    link.ask_resend(last.episode, last.tick)
+            elif last is not None and obs.episode == last.episode and obs.tick == last.tick:
                 link.resend_last()  # the robot did not get our answer to this observation
 
     def _out_of_time(self, obs: Observation) -> bool:

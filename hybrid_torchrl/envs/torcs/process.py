@@ -5,6 +5,9 @@ console output in a log file and kills it when asked, when its owner is garbage-
 interpreter exit. The robot also watches the starting process: if that dies, TORCS leaves by
 itself within a second, so no TORCS outlives its client.
 
+:class:`HangWatch` decides when a TORCS that has not answered counts as hung, by the CPU time it
+used rather than the wall time that passed.
+
 :class:`BridgeLink` is the client end of the binary lock-step protocol: it binds a UDP port that
 the robot sends its observations to, and learns the robot's (per-race) port from each packet.
 """
@@ -20,7 +23,8 @@ import subprocess
 import tempfile
 import time
 import weakref
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from hybrid_torchrl.envs.torcs.paths import TorcsInstallation
@@ -106,6 +110,24 @@ class TorcsProcess:
     def alive(self) -> bool:
         return self.popen.poll() is None
 
+    def cpu_seconds(self) -> float | None:
+        """CPU time TORCS has used so far, all its threads together; None where ``/proc`` does
+        not say (another OS, or the process already reaped)."""
+        task_dir = Path(f"/proc/{self.pid}/task")
+        try:
+            # schedstat's first field: nanoseconds on a CPU (stat's ticks are 10 ms coarse)
+            return (
+                sum(int((task / "schedstat").read_text().split()[0]) for task in task_dir.iterdir())
+                / 1e9
+            )
+        except (OSError, IndexError, ValueError):
+            pass
+        try:
+            fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS  # utime + stime
+        except (OSError, IndexError, ValueError):
+            return None
+
     @property
     def returncode(self) -> int | None:
         return self.popen.poll()
@@ -138,6 +160,73 @@ class TorcsProcess:
         # At interpreter teardown there is nobody left to report an error to.
         with contextlib.suppress(Exception):
             self.close()
+
+
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+class HangWatch:
+    """When a TORCS that has not sent what we wait for counts as hung.
+
+    It counts as hung once it has
+
+    - used ``limit`` seconds of CPU since the wait began (computing without end), or
+    - used under ``idle_share`` of one core over the last ``limit`` seconds of wall time
+      (stopped, blocked or deadlocked; the robot's own wait wakes once a second, so "no CPU at
+      all" would never be seen).
+
+    Both verdicts depend on what TORCS did, not on how busy the machine is: a step that takes
+    TORCS 4 s of CPU (its physics can crawl for seconds before it blows up) gets its answer
+    whether TORCS runs alone or shares two cores with five other processes, where a wall-clock
+    limit cut the same race short at a different tick in loaded runs only, and the runs
+    diverged. Where the CPU time cannot be read, ``limit`` seconds of wall time decide.
+
+    Args:
+        limit: seconds, of CPU or of near-idle wall time.
+        cpu_seconds: reads TORCS's CPU time so far (:meth:`TorcsProcess.cpu_seconds`).
+        now: the wall clock.
+        idle_share: the share of a core below which TORCS counts as idle.
+    """
+
+    def __init__(
+        self,
+        limit: float,
+        cpu_seconds: Callable[[], float | None],
+        *,
+        now: Callable[[], float] = time.monotonic,
+        idle_share: float = 0.02,
+    ) -> None:
+        self.limit = float(limit)
+        self.idle_share = float(idle_share)
+        self._cpu_seconds = cpu_seconds
+        self._now = now
+        self._start = now()
+        self._start_cpu = cpu_seconds()
+        self._samples: deque[tuple[float, float]] = deque()
+        if self._start_cpu is not None:
+            self._samples.append((self._start, self._start_cpu))
+
+    def verdict(self) -> str | None:
+        """Why TORCS counts as hung now, or None while it does not."""
+        now, cpu = self._now(), self._cpu_seconds()
+        if cpu is None or self._start_cpu is None:
+            waited = now - self._start
+            return f"sent nothing wanted for {self.limit:.1f} s" if waited >= self.limit else None
+        used = cpu - self._start_cpu
+        if used >= self.limit:
+            return f"used {used:.1f} s of CPU without sending anything wanted"
+        samples = self._samples
+        samples.append((now, cpu))
+        # Keep the newest sample at least `limit` old: the window starts there.
+        while len(samples) > 1 and samples[1][0] <= now - self.limit:
+            samples.popleft()
+        then, cpu_then = samples[0]
+        if now - then >= self.limit and cpu - cpu_then < self.idle_share * (now - then):
+            return (
+                f"sent nothing wanted for {now - self._start:.1f} s, the last {self.limit:.1f} s "
+                f"of them nearly idle ({cpu - cpu_then:.2f} s of CPU)"
+            )
+        return None
 
 
 @atexit.register

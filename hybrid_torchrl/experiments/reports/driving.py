@@ -89,6 +89,7 @@ class DrivingReport:
         config, human_label = run.config, run.layout.human_label
         env, evaluation = config.env, config.evaluation
         sampling = evaluation.student_actions == "sample"
+        distribution = config.gail.policy_distribution
         return [
             "## Driving",
             "",
@@ -97,7 +98,7 @@ class DrivingReport:
             f"{evaluation.episodes} evaluation episodes per agent of at most "
             f"{evaluation.max_episode_seconds:g} s simulated on `{env.track}` with "
             f"{env.obstacles} parked car(s); GAIL and the hybrid "
-            + ("sample their actions" if sampling else _deterministic_action(config))
+            + ("sample their actions" if sampling else _STUDENT_GAUSSIAN[distribution][0])
             + ", DDPG drives its deterministic actor (TORCS has no randomness of its own, so its "
             "episodes can repeat exactly); the parked cars stand elsewhere in each episode, drawn "
             "from the evaluation seed, the same places for every agent and none of them a "
@@ -114,11 +115,7 @@ class DrivingReport:
             f"transitions ({config.data.human_test_fraction:g} of the recording, never trained "
             "on); GAIL and the hybrid: MSE of their deterministic action, log-likelihood (nats "
             "per step, higher is closer) under Normal(loc, scale) of the human's actions "
-            + (
-                "as they are (their plain Gaussian's space)"
-                if config.gail.policy_distribution == "normal"
-                else "' atanh, clamped to ±0.999 (their tanh-Gaussian's pre-tanh space)"
-            )
+            + _STUDENT_GAUSSIAN[distribution][1]
             + "; DDPG is deterministic, so it has no log-likelihood",
             f"- speed and steering W1: Wasserstein distances between each agent's per-step speed "
             f"and steering in its evaluation episodes and those of `data/{human_label}` (the "
@@ -227,8 +224,15 @@ class DrivingReport:
         return [name for name in names if name is not None]
 
 
-def _deterministic_action(config: Any) -> str:
-    """What the students' deterministic action is, in the report's words."""
-    if config.gail.policy_distribution == "normal":
-        return "take their Gaussian's mean, clipped to the action's bounds"
-    return "take tanh(loc)"
+_STUDENT_GAUSSIAN = {
+    "normal": (
+        "take their Gaussian's mean, clipped to the action's bounds",
+        "as they are (their plain Gaussian's space)",
+    ),
+    "tanh_normal": (
+        "take tanh(loc)",
+        "' atanh, clamped to ±0.999 (their tanh-Gaussian's pre-tanh space)",
+    ),
+}
+"""By ``gail.policy_distribution``: the students' deterministic action, and the space their
+log-likelihood of the human's actions is taken in, in the report's words."""

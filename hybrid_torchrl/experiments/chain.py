@@ -14,12 +14,21 @@ For every task (:mod:`hybrid_torchrl.experiments.tasks`), in one run folder
 What differs between envs is asked of the task's method (how agents are trained and play) and
 its report (the table's columns). Each stage is skipped once finished and resumes where a killed
 run left it (the ledger and the datasets' and trainers' own resume).
+
+With ``parallel_stages`` > 1 the stages run in processes of their own, as many at once as it
+says, each as soon as the stages it reads (:func:`stage_inputs`) have finished: on two cores the
+IL-only student trains beside the teacher. Each stage seeds itself and reads only finished
+outputs, so the order it runs in changes no result.
 """
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
 import shutil
+import time
 from collections.abc import Callable
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
@@ -30,10 +39,11 @@ from hybrid_torchrl.algorithms.common import append_transforms
 from hybrid_torchrl.collectors import resolve_device
 from hybrid_torchrl.data import ROLLOUT_KEYS, ExpertDataset
 from hybrid_torchrl.experiments.agents import agent_policies, control_policies
-from hybrid_torchrl.experiments.config import to_dict
+from hybrid_torchrl.experiments.config import load_run_config, to_dict
 from hybrid_torchrl.experiments.recording import copy_human_dataset, record
 from hybrid_torchrl.experiments.reports import write_report
 from hybrid_torchrl.experiments.run import Run, Task
+from hybrid_torchrl.experiments.tasks import make_task
 from hybrid_torchrl.modules import Policy
 
 __all__ = [
@@ -41,6 +51,7 @@ __all__ = [
     "open_run",
     "record_footage",
     "run_chain",
+    "stage_inputs",
     "stage_names",
 ]
 
@@ -54,6 +65,20 @@ def stage_names(task: Task, config: Any) -> tuple[str, ...]:
     """The chain's stages for ``task``, in order."""
     students = tuple(task.method.students(config))
     return ("human", "teacher", "rl_expert", *students, "evaluate", "footage", "report")
+
+
+def stage_inputs(task: Task, config: Any) -> dict[str, tuple[str, ...]]:
+    """The stages whose outputs each stage reads: with ``parallel_stages`` > 1 a stage starts
+    once these have finished."""
+    students = task.method.students(config)
+    agents = ("human", "teacher", "rl_expert", *students)
+    inputs: dict[str, tuple[str, ...]] = {"human": (), "teacher": (), "rl_expert": ("teacher",)}
+    for name, alpha in students.items():
+        inputs[name] = task.method.student_inputs(alpha)
+    inputs["evaluate"] = agents
+    inputs["footage"] = agents
+    inputs["report"] = (*agents, "evaluate", "footage")
+    return inputs
 
 
 def open_run(
@@ -109,11 +134,7 @@ def run_chain(
         progress: show progress bars.
     """
     run = open_run(task, config, run_dir, human_dataset=human_dataset, progress=progress)
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    # Every stage is seeded; deterministic kernels where torch has them (it warns where an op
-    # has none, on CUDA), so that one seed gives one result.
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    _prepare_process(config)
     if config.needs_gpu and run.device != "cuda":
         print(
             f"[{task.name}] warning: the {config.profile} profile is sized for a GPU; on "
@@ -122,7 +143,26 @@ def run_chain(
         )
     if config.compute_note:
         print(f"[{task.name}] note: {config.compute_note}")
-    layout = run.layout
+    if config.parallel_stages > 1:
+        _run_stages_at_once(run, config.parallel_stages)
+    else:
+        work = _stage_work(run)
+        for name in stage_names(task, config):
+            run.layout.stage(name, work[name], label=task.name)
+    return run.layout.path
+
+
+def _prepare_process(config: Any) -> None:
+    """What every process that runs stages sets first."""
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    # Every stage is seeded; deterministic kernels where torch has them (it warns where an op
+    # has none, on CUDA), so that one seed gives one result.
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def _stage_work(run: Run) -> dict[str, Callable[[], Any]]:
+    """Each stage's work, by name."""
     work: dict[str, Callable[[], Any]] = {
         "human": lambda: human_demonstrations(run),
         "teacher": lambda: train_teacher(run),
@@ -131,11 +171,103 @@ def run_chain(
         "footage": lambda: record_all_footage(run),
         "report": lambda: write_report(run),
     }
-    for name, alpha in task.method.students(config).items():
+    for name, alpha in run.task.method.students(run.config).items():
         work[name] = lambda name=name, alpha=alpha: train_student(run, name, alpha)
-    for name in stage_names(task, config):
-        layout.stage(name, work[name], label=task.name)
-    return layout.path
+    return work
+
+
+def _run_stages_at_once(run: Run, slots: int) -> None:
+    """Runs the unfinished stages, up to ``slots`` at once, each in a new process as soon as
+    its inputs have finished; this process alone writes the ledger. A failed stage lets the
+    running ones finish, starts no others, and raises."""
+    task, layout = run.task, run.layout
+    label = task.name
+    names = stage_names(task, run.config)
+    inputs = stage_inputs(task, run.config)
+    done = set(layout.finished())
+    for name in names:
+        if name in done:
+            print(f"[{label}] {name}: already finished, skipped")
+    waiting = [name for name in names if name not in done]
+    context = multiprocessing.get_context("spawn")  # no forked torch threads or TORCS sockets
+    torchrl_level = logging.getLogger("torchrl").level  # the CLI's quieter torchrl, in each
+    running: dict[Any, tuple[str, Any, float]] = {}  # process -> name, result pipe, start
+    failed: list[str] = []
+    bad_input: list[str] = []  # what the sequential chain raises as ValueError
+    try:
+        while waiting or running:
+            ready = [name for name in waiting if set(inputs[name]) <= done]
+            while ready and not failed and len(running) < slots:
+                name = ready.pop(0)
+                waiting.remove(name)
+                receiver, sender = context.Pipe(duplex=False)
+                process = context.Process(
+                    target=_stage_process,
+                    args=(str(layout.path), run.human_dataset, name, sender, torchrl_level),
+                    name=f"{label}-{name}",
+                )
+                beside = ", ".join(other for other, _, _ in running.values())
+                print(f"[{label}] {name} ..." + (f" (beside {beside})" if beside else ""))
+                process.start()
+                sender.close()
+                running[process] = (name, receiver, time.monotonic())
+            if not running:
+                if failed:
+                    break
+                raise RuntimeError(  # cannot happen while stage_inputs names earlier stages
+                    f"stages {waiting} wait for inputs that no stage makes: {inputs}"
+                )
+            ended = set(wait([process.sentinel for process in running]))
+            for process in [process for process in running if process.sentinel in ended]:
+                name, receiver, started = running.pop(process)
+                process.join()
+                answer = receiver.recv() if process.exitcode == 0 and receiver.poll() else {}
+                receiver.close()
+                if "bad_input" in answer:
+                    bad_input.append(f"{name}: {answer['bad_input']}")
+                if "facts" not in answer:
+                    failed.append(
+                        name
+                        if "bad_input" in answer
+                        else f"{name} (exit code {process.exitcode}; its error is printed above)"
+                    )
+                    continue
+                facts = answer["facts"]
+                seconds = round(time.monotonic() - started, 2)
+                layout.mark(name, seconds=seconds, **facts)
+                done.add(name)
+                print(f"[{label}] {name} finished in {seconds:.0f} s")
+    finally:
+        for process in running:  # interrupted: the running stages resume on the next call
+            process.terminate()
+            process.join()
+    if failed:
+        message = (
+            f"stage(s) {', '.join(failed)} failed, {', '.join(waiting) or 'no stage'} not "
+            "started" + "".join(f"\n{line}" for line in bad_input)
+        )
+        raise (ValueError if len(bad_input) == len(failed) else RuntimeError)(message)
+
+
+def _stage_process(
+    run_dir: str, human_dataset: Any, name: str, result: Any, torchrl_level: int
+) -> None:
+    """A stage in a process of its own: the run as its config.yaml says, then the stage's work.
+    Sends ``{"facts": ...}`` back, or ``{"bad_input": message}`` for the bad input that the
+    sequential chain reports as an error (ValueError, FileNotFoundError); any other error
+    prints its traceback and ends the process with a non-zero code."""
+    logging.getLogger("torchrl").setLevel(torchrl_level)
+    config = load_run_config(Path(run_dir) / "config.yaml")
+    task = make_task(config)
+    run = open_run(task, config, run_dir, human_dataset=human_dataset, progress=False)
+    _prepare_process(config)
+    try:
+        facts = _stage_work(run)[name]()
+    except (ValueError, FileNotFoundError) as error:
+        result.send({"bad_input": str(error)})
+    else:
+        result.send({"facts": facts if isinstance(facts, dict) else {}})
+    result.close()
 
 
 # -- stages -------------------------------------------------------------------------------------

@@ -149,6 +149,10 @@ class RunConfig:
     threads: int = 0
     """torch CPU threads (0: torch's default). Small networks on a busy machine run faster on one
     thread: OpenMP workers spinning against other processes cost more than they give."""
+    parallel_stages: int = 1
+    """Stages of the chain run at once, each in a process of its own, where their inputs allow
+    (the IL-only student beside the teacher, say); 1: one after another. Every stage seeds
+    itself, so the results are the same either way."""
     needs_gpu: bool = False
     compute_note: str = ""
     """What the profile costs where it is costly ("days on 2 CPU cores"): printed at the start
@@ -164,6 +168,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
+        if self.parallel_stages < 1:
+            raise ValueError(f"parallel_stages must be >= 1, got {self.parallel_stages}")
         if self.device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {self.device!r}")
 

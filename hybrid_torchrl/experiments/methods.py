@@ -59,6 +59,9 @@ class DiscreteMethod:
     def students(self, config: Any) -> dict[str, float]:
         return {"il": 0.0, "hybrid": config.student.alpha}
 
+    def student_inputs(self, alpha: float) -> tuple[str, ...]:
+        return ("human", "rl_expert")  # DistillMixLoss's batches hold both, whatever alpha
+
     def demonstrations(self, config: Any, source: str) -> dict[str, int]:
         frames = config.data.human_frames if source == "human" else config.data.rl_expert_frames
         return {"frames": frames}
@@ -129,6 +132,10 @@ class ContinuousMethod:
 
     def students(self, config: Any) -> dict[str, float]:
         return {"gail": 0.0, "hybrid": config.hybrid_alpha}
+
+    def student_inputs(self, alpha: float) -> tuple[str, ...]:
+        # GAIL on the human data alone needs neither the teacher nor its play.
+        return ("human", "rl_expert") if alpha > 0 else ("human",)
 
     def demonstrations(self, config: Any, source: str) -> dict[str, int]:
         episodes = (

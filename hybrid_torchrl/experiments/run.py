@@ -48,6 +48,11 @@ class Method(Protocol):
         """Student agent name -> its alpha, the RL expert's weight (the IL-only one first)."""
         ...
 
+    def student_inputs(self, alpha: float) -> tuple[str, ...]:
+        """The stages whose outputs a student with ``alpha`` trains on (``"human"``,
+        ``"rl_expert"``): with ``parallel_stages`` it starts once they have finished."""
+        ...
+
     def demonstrations(self, config: Any, source: str) -> dict[str, int]:
         """How much ``source`` (``"human"`` or ``"rl_expert"``) records: ``{"frames": n}`` or
         ``{"episodes": n}``."""

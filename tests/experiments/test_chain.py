@@ -9,7 +9,12 @@ import pytest
 import torch
 
 from hybrid_torchrl.data import ExpertDataset
-from hybrid_torchrl.experiments.chain import human_demonstrations, open_run, stage_names
+from hybrid_torchrl.experiments.chain import (
+    human_demonstrations,
+    open_run,
+    stage_inputs,
+    stage_names,
+)
 from hybrid_torchrl.experiments.config import load_config
 from hybrid_torchrl.experiments.layout import RunLayout
 from hybrid_torchrl.experiments.tasks import apple_task
@@ -37,6 +42,30 @@ def test_the_stage_list_names_the_method_s_students():
     torcs = load_config("torcs", "smoke")
     assert list(ContinuousMethod().students(torcs)) == ["gail", "hybrid"]
     assert ContinuousMethod().students(torcs)["hybrid"] == torcs.hybrid_alpha
+
+
+@pytest.mark.parametrize("env", ["apple", "torcs"])
+def test_every_stage_reads_only_stages_before_it(env):
+    from types import SimpleNamespace
+
+    from hybrid_torchrl.experiments.methods import ContinuousMethod, DiscreteMethod
+
+    config = load_config(env, "smoke")
+    method = DiscreteMethod(n_actions=9) if env == "apple" else ContinuousMethod()
+    task = SimpleNamespace(method=method)  # stage_inputs asks only the method
+    names = stage_names(task, config)
+    inputs = stage_inputs(task, config)
+    assert set(inputs) == set(names)
+    for position, name in enumerate(names):
+        assert set(inputs[name]) <= set(names[:position]), name
+    students = list(method.students(config))
+    assert inputs["rl_expert"] == ("teacher",) and inputs["teacher"] == ()
+    assert set(inputs["report"]) == set(names[:-1])
+    if env == "torcs":  # GAIL on the proxy's data alone can train beside the teacher
+        assert inputs["gail"] == ("human",)
+        assert inputs["hybrid"] == ("human", "rl_expert")
+    else:  # DistillMixLoss's batches hold both sources, alpha 0 too
+        assert all(inputs[student] == ("human", "rl_expert") for student in students)
 
 
 def test_without_a_recording_the_proxy_is_recorded_and_labelled_as_a_proxy(config, task, tmp_path):

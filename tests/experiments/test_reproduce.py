@@ -128,3 +128,36 @@ def test_every_profile_loads(profile):
             84,
         )
     os.environ.pop("HYDRA_FULL_ERROR", None)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_stages_at_once_give_the_sequential_chain_s_results_and_stop_at_a_failed_one(tmp_path):
+    def reproduce(run: Path, *extra: str) -> subprocess.CompletedProcess:
+        command = [*CLI, "reproduce", "apple", "--profile", "smoke", "--run-dir", str(run)]
+        return subprocess.run(
+            [*command, "--no-progress", *extra], capture_output=True, text=True, timeout=800
+        )
+
+    one_by_one, at_once = tmp_path / "one_by_one", tmp_path / "at_once"
+    assert reproduce(one_by_one).returncode == 0
+    result = reproduce(at_once, "parallel_stages=2")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "[apple] teacher ... (beside human)" in result.stdout
+    assert "[apple] hybrid ... (beside il)" in result.stdout
+    assert set(_ledger(at_once)) == set(STAGES)
+    for file in ("teacher/teacher.pt", "students/il/student.pt", "students/hybrid/student.pt"):
+        assert (one_by_one / file).read_bytes() == (at_once / file).read_bytes(), file
+    assert (one_by_one / "results.csv").read_text() == (at_once / "results.csv").read_text()
+    again = reproduce(at_once, "parallel_stages=2")
+    assert again.returncode == 0 and again.stdout.count("already finished, skipped") == 8
+
+    # A proxy recording passed as a person's: the human stage fails; the teacher, started
+    # beside it, finishes and is kept; nothing after them starts.
+    failing = tmp_path / "failing"
+    proxy = one_by_one / "data" / "human_proxy"
+    result = reproduce(failing, "--human", str(proxy), "parallel_stages=2")
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert "stage(s) human failed, rl_expert, il, hybrid" in result.stderr
+    assert "expected 'human'" in result.stderr
+    assert set(_ledger(failing)) == {"teacher"}

@@ -12,6 +12,7 @@ env:
 seed: 0
 device: auto
 threads: 0
+parallel_stages: 1      # chain stages at once, each in its own process, where their inputs allow
 needs_gpu: false
 logger:
   backend: csv

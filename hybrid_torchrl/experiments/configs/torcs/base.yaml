@@ -22,6 +22,7 @@ env:
 seed: 0
 device: auto            # auto | cpu | cuda
 threads: 0              # torch CPU threads; 0 = torch default
+parallel_stages: 1      # chain stages at once, each in its own process, where their inputs allow
 needs_gpu: false
 compute_note: ""
 logger:

@@ -11,6 +11,9 @@ defaults:
   - base
   - _self_
 threads: 1   # small networks on a busy machine: one thread beats contending ones
+# GAIL on the proxy's data trains beside the DDPG teacher, the hybrid after it: each trainer and
+# its TORCS use about one core between them (they take turns), so two stages fill the 2 cores.
+parallel_stages: 2
 env:
   action_repeat: 5
 human_proxy:

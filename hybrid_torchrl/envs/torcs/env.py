@@ -6,8 +6,8 @@ lock-step protocol over UDP on ports of its own, so several envs run side by sid
 the current race and the race engine starts the next one in the same process (tens of
 milliseconds); a TORCS that dies, stops answering or sends non-finite values (its physics can
 blow up) is killed and started anew. "Stops answering" is judged by TORCS's CPU time, not the
-wall clock (:class:`~hybrid_torchrl.envs.torcs.process.HangWatch`), so a step that TORCS takes
-seconds to compute ends the same way on a loaded machine as on an idle one.
+wall clock (:class:`~hybrid_torchrl.envs.torcs.process.HangWatch`), so a TORCS that gets little
+of a loaded machine's CPU is waited for, as it would be on an idle one.
 
 Observation: the paper's 65 features (from the authors' released code), float32::
 

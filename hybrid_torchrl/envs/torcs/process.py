@@ -175,11 +175,11 @@ class HangWatch:
       (stopped, blocked or deadlocked; the robot's own wait wakes once a second, so "no CPU at
       all" would never be seen).
 
-    Both verdicts depend on what TORCS did, not on how busy the machine is: a step that takes
-    TORCS 4 s of CPU (its physics can crawl for seconds before it blows up) gets its answer
-    whether TORCS runs alone or shares two cores with five other processes, where a wall-clock
-    limit cut the same race short at a different tick in loaded runs only, and the runs
-    diverged. Where the CPU time cannot be read, ``limit`` seconds of wall time decide.
+    Both verdicts depend on what TORCS did, not on how busy the machine is. A wall-clock limit
+    does: on a loaded machine a TORCS that gets little CPU can pass it while it is still
+    working, and the episode it cuts short is one that the same run on an idle machine plays
+    to its end, so the two runs diverge from there. Where the CPU time cannot be read,
+    ``limit`` seconds of wall time decide.
 
     Args:
         limit: seconds, of CPU or of near-idle wall time.

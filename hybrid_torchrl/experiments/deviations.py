@@ -501,6 +501,12 @@ def _torcs() -> tuple[PaperSetting, ...]:
             "sample: an action drawn from it",
             source_value="greedy",
         ),
+        PaperSetting(
+            "evaluation.episodes",
+            "Evaluation episodes (section V-C)",
+            NOT_STATED,
+            source="this project's choice",
+        ),
         *_likeness(),
     )
 

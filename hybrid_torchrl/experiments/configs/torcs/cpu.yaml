@@ -43,9 +43,11 @@ ddpg:
   eval_every: 20000
   eval_episodes: 3
 gail:
-  # What the 75-minute budget leaves for the students: the rest of the chain takes under half an
-  # hour alone, each student about 3 min per 1e5 frames, and the students' training races were still
-  # lengthening at 3e5 on seeds 0-2.
+  # The 75-minute budget: one after another the chain took 36 min on a quiet day (2026-12-24; each
+  # student 10-14 min) and its stages twice as long on a busy one (teacher 23 min, GAIL 21 min);
+  # with parallel_stages 2 it took 22 min on the quiet day.
+  # The students' training races were still lengthening at 3e5 on seeds 0-2; twice this (1.2e6,
+  # seeds 0 and 1, docs/results.md) did not drive the hybrid further in evaluation.
   total_frames: 600000
   frames_per_batch: 1000
   minibatch_size: 100
@@ -60,7 +62,10 @@ gail:
   # (gail.policy_update=ppo) at this size.
   checkpoint_every: 10000
 evaluation:
-  episodes: 10
+  # Every agent's races are bimodal: it fails at the parked cars within the first 350 m or drives
+  # on for a lap or more, so one race moves a 10-race mean by a tenth of that gap (seed 0's hybrid:
+  # 1,415 +- 1,396 m over 10). 30 races take about 1.5 min for all agents.
+  episodes: 30
 judge:
   window: 20   # 2 s at 10 steps per second
 # Why each value departs from the paper (the report's deviations table shows them):

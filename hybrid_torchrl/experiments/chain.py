@@ -23,9 +23,14 @@ outputs, so the order it runs in changes no result.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import logging
 import multiprocessing
+import os
 import shutil
+import signal
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import wait
@@ -203,7 +208,14 @@ def _run_stages_at_once(run: Run, slots: int) -> None:
                 receiver, sender = context.Pipe(duplex=False)
                 process = context.Process(
                     target=_stage_process,
-                    args=(str(layout.path), run.human_dataset, name, sender, torchrl_level),
+                    args=(
+                        str(layout.path),
+                        run.human_dataset,
+                        name,
+                        sender,
+                        torchrl_level,
+                        os.getpid(),
+                    ),
                     name=f"{label}-{name}",
                 )
                 beside = ", ".join(other for other, _, _ in running.values())
@@ -250,12 +262,13 @@ def _run_stages_at_once(run: Run, slots: int) -> None:
 
 
 def _stage_process(
-    run_dir: str, human_dataset: Any, name: str, result: Any, torchrl_level: int
+    run_dir: str, human_dataset: Any, name: str, result: Any, torchrl_level: int, parent: int
 ) -> None:
     """A stage in a process of its own: the run as its config.yaml says, then the stage's work.
     Sends ``{"facts": ...}`` back, or ``{"bad_input": message}`` for the bad input that the
     sequential chain reports as an error (ValueError, FileNotFoundError); any other error
     prints its traceback and ends the process with a non-zero code."""
+    _end_with(parent)
     logging.getLogger("torchrl").setLevel(torchrl_level)
     config = load_run_config(Path(run_dir) / "config.yaml")
     task = make_task(config)
@@ -268,6 +281,25 @@ def _stage_process(
     else:
         result.send({"facts": facts if isinstance(facts, dict) else {}})
     result.close()
+
+
+def _end_with(parent: int) -> None:
+    """Ends this process when the chain's process ``parent`` is gone (killed, say): the next
+    call resumes the stage, and must not find this one still writing to it."""
+    with contextlib.suppress(OSError, AttributeError):  # Linux: the kernel sends the signal
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # gone already
+        os._exit(1)
+
+    def watch() -> None:  # elsewhere: look twice a second
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="end-with-chain", daemon=True).start()
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 # -- stages -------------------------------------------------------------------------------------

@@ -47,6 +47,19 @@ def _command(run: Path, *extra: str) -> list[str]:
     ]
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc)."""
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
 def _ledger(run: Path) -> dict:
     try:
         return json.loads((run / "stages.json").read_text())
@@ -70,15 +83,21 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 400
     # Kill it once GAIL has written a checkpoint: inside the GAIL stage, or a little after it.
+    # The profile runs two stages at once (parallel_stages: 2): GAIL beside the teacher.
     while (
         time.monotonic() < deadline and not (run / "students" / "gail" / "checkpoint.pt").exists()
     ):
         assert process.poll() is None, process.stderr.read().decode()[-3000:]
         time.sleep(0.05)
+    stage_processes = _children(process.pid)
+    assert stage_processes, "no stage ran in a process of its own"
     process.send_signal(signal.SIGKILL)
     process.wait()
+    # The stages' processes end with the chain's: none goes on writing into the resumed run.
+    time.sleep(2.0)
+    assert not [pid for pid in stage_processes if Path(f"/proc/{pid}").exists()]
     before = _ledger(run)
-    assert {"human", "teacher", "rl_expert"} <= set(before) and "report" not in before
+    assert "human" in before and "report" not in before
     human = ExpertDataset.open(run / "data" / "human_proxy")
     assert human.source == "human_proxy" and human.num_episodes == 4
     assert human.env_id == ENV_ID and human.user_metadata["action_repeat"] == 5
@@ -86,7 +105,7 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
     result = subprocess.run(command, capture_output=True, text=True, timeout=400)
     assert result.returncode == 0, result.stderr[-3000:]
     after = _ledger(run)
-    assert tuple(after) == STAGES
+    assert set(after) == set(STAGES)
     for name in before:
         assert after[name] == before[name], f"{name} was redone"  # same finish time and facts
         assert f"{name}: already finished, skipped" in result.stdout

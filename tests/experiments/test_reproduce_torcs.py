@@ -60,6 +60,15 @@ def _children(pid: int) -> list[int]:
     return children
 
 
+def _files(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``folder``: its size and modification time."""
+    return {
+        str(path): (path.stat().st_size, path.stat().st_mtime_ns)
+        for path in folder.rglob("*")
+        if path.is_file()
+    }
+
+
 def _ledger(run: Path) -> dict:
     try:
         return json.loads((run / "stages.json").read_text())
@@ -93,9 +102,10 @@ def test_smoke_chain_killed_resumes_to_the_full_table_then_skips_every_stage(tmp
     assert stage_processes, "no stage ran in a process of its own"
     process.send_signal(signal.SIGKILL)
     process.wait()
-    # The stages' processes end with the chain's: none goes on writing into the resumed run.
-    time.sleep(2.0)
-    assert not [pid for pid in stage_processes if Path(f"/proc/{pid}").exists()]
+    # The stages' processes end with the chain's: none goes on writing into the run.
+    written = _files(run)
+    time.sleep(10.0)
+    assert _files(run) == written
     before = _ledger(run)
     assert "human" in before and "report" not in before
     human = ExpertDataset.open(run / "data" / "human_proxy")

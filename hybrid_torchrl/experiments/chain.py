@@ -67,14 +67,13 @@ _EVALUATION_SEED_OFFSET = 1000
 
 
 def stage_names(task: Task, config: Any) -> tuple[str, ...]:
-    """The chain's stages for ``task``, in order."""
-    students = tuple(task.method.students(config))
-    return ("human", "teacher", "rl_expert", *students, "evaluate", "footage", "report")
+    """The chain's stages for ``task``, in order (the order of :func:`stage_inputs`)."""
+    return tuple(stage_inputs(task, config))
 
 
 def stage_inputs(task: Task, config: Any) -> dict[str, tuple[str, ...]]:
-    """The stages whose outputs each stage reads: with ``parallel_stages`` > 1 a stage starts
-    once these have finished."""
+    """Each stage, in the chain's order, with the stages whose outputs it reads: with
+    ``parallel_stages`` > 1 a stage starts once these have finished."""
     students = task.method.students(config)
     agents = ("human", "teacher", "rl_expert", *students)
     inputs: dict[str, tuple[str, ...]] = {"human": (), "teacher": (), "rl_expert": ("teacher",)}
@@ -137,6 +136,10 @@ def run_chain(
         human_dataset: a dataset recorded by a person (source ``"human"``) to use instead of the
             human proxy.
         progress: show progress bars.
+
+    With ``config.parallel_stages`` > 1 each stage runs in a process of its own, which builds
+    the registered task of ``config.env.name`` (:data:`~hybrid_torchrl.experiments.tasks.TASKS`)
+    from the run's ``config.yaml``: a ``task`` built otherwise needs ``parallel_stages: 1``.
     """
     run = open_run(task, config, run_dir, human_dataset=human_dataset, progress=progress)
     _prepare_process(config)
@@ -198,7 +201,8 @@ def _run_stages_at_once(run: Run, slots: int) -> None:
     torchrl_level = logging.getLogger("torchrl").level  # the CLI's quieter torchrl, in each
     running: dict[Any, tuple[str, Any, float]] = {}  # process -> name, result pipe, start
     failed: list[str] = []
-    bad_input: list[str] = []  # what the sequential chain raises as ValueError
+    reasons: list[str] = []
+    only_bad_input = True  # what the sequential chain raises as ValueError
     try:
         while waiting or running:
             ready = [name for name in waiting if set(inputs[name]) <= done]
@@ -235,13 +239,13 @@ def _run_stages_at_once(run: Run, slots: int) -> None:
                 process.join()
                 answer = receiver.recv() if process.exitcode == 0 and receiver.poll() else {}
                 receiver.close()
-                if "bad_input" in answer:
-                    bad_input.append(f"{name}: {answer['bad_input']}")
                 if "facts" not in answer:
-                    failed.append(
-                        name
+                    failed.append(name)
+                    only_bad_input = only_bad_input and "bad_input" in answer
+                    reasons.append(
+                        f"{name}: {answer['bad_input']}"
                         if "bad_input" in answer
-                        else f"{name} (exit code {process.exitcode}; its error is printed above)"
+                        else f"{name}: exit code {process.exitcode}; its error is printed above"
                     )
                     continue
                 facts = answer["facts"]
@@ -256,9 +260,9 @@ def _run_stages_at_once(run: Run, slots: int) -> None:
     if failed:
         message = (
             f"stage(s) {', '.join(failed)} failed, {', '.join(waiting) or 'no stage'} not "
-            "started" + "".join(f"\n{line}" for line in bad_input)
+            "started" + "".join(f"\n{line}" for line in reasons)
         )
-        raise (ValueError if len(bad_input) == len(failed) else RuntimeError)(message)
+        raise (ValueError if only_bad_input else RuntimeError)(message)
 
 
 def _stage_process(

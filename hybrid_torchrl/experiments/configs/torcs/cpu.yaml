@@ -4,9 +4,12 @@
 #   credit-assignment horizon for DDPG (the proxy then reacts after 1 step = 0.1 s);
 # - DDPG: Baselines-style 64x64 nets become 128x128 with the usual gym_torcs DDPG rates
 #   (actor 1e-4, critic 1e-3; Table III's pair reads the other way round), noise annealed;
-# - DDPG for 3e5 steps instead of 1e7, with 5-step critic targets (D4PG's); 40 + 40
-#   demonstration episodes; GAIL / hybrid for 6e5 steps each instead of 5e6, so that the chain
-#   fits in the 75 minutes of issue 16, with a discriminator step after every batch (see gail:).
+# - DDPG for 3e5 steps instead of 1e7, with 5-step critic targets (D4PG's); GAIL / hybrid for
+#   6e5 steps each instead of 5e6, so that the chain fits in the 75 minutes of issue 16, with a
+#   discriminator step after every batch (see gail:).
+# The demonstrations are the paper's 220 + 220 episodes (base.yaml): recording them takes 2-4
+# minutes per source, and every episode parks the cars elsewhere, so the discriminator sees the
+# experts pass 660 placements of them instead of 120.
 defaults:
   - base
   - _self_
@@ -18,9 +21,6 @@ env:
   action_repeat: 5
 human_proxy:
   reaction_steps: 1
-data:
-  human_episodes: 40
-  rl_expert_episodes: 40
 ddpg:
   total_frames: 300000
   epoch_cycles: 10
@@ -77,7 +77,6 @@ paper_departures:
   ddpg.epoch_cycles: "cpu budget: scaled with the shorter training"
   ddpg.buffer_size: "cpu budget: 3e5 steps of training"
   ddpg.batch_size: "with the 128x128 networks"
-  data.human_episodes: "cpu budget: 40 + 40 demonstration episodes"
   env.action_repeat: "5 ticks (0.1 s) per step: 5x fewer decisions per lap and a 5x shorter credit-assignment horizon for DDPG"
   gail.total_frames: "cpu budget: 6e5 steps per student, what the chain's 75 minutes leave them; at 3e5 their training races were still lengthening"
   gail.frames_per_batch: "1,000 steps per batch: 10 discriminator minibatches of 100 policy pairs (gail.d_step)"

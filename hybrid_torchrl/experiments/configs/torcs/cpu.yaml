@@ -8,8 +8,8 @@
 #   6e5 steps each instead of 5e6, so that the chain fits in the 75 minutes of issue 16, with a
 #   discriminator step after every batch (see gail:).
 # The demonstrations are the paper's 220 + 220 episodes (base.yaml): recording them takes 2-4
-# minutes per source, and every episode parks the cars elsewhere, so the discriminator sees the
-# experts pass 660 placements of them instead of 120.
+# minutes per source, and every episode parks the cars elsewhere, so the discriminator sees each
+# expert pass 220 placements of them instead of 40.
 defaults:
   - base
   - _self_

@@ -62,11 +62,8 @@ def _children(pid: int) -> list[int]:
 
 def _files(folder: Path) -> dict[str, tuple[int, int]]:
     """Every file under ``folder``: its size and modification time."""
-    return {
-        str(path): (path.stat().st_size, path.stat().st_mtime_ns)
-        for path in folder.rglob("*")
-        if path.is_file()
-    }
+    stats = {str(path): path.stat() for path in folder.rglob("*") if path.is_file()}
+    return {path: (stat.st_size, stat.st_mtime_ns) for path, stat in stats.items()}
 
 
 def _ledger(run: Path) -> dict:
